@@ -1,0 +1,258 @@
+"""The scene description's keys: types, units, defaults and checks.
+
+One table drives validation, the defaults, and the config reference in the
+README (`python -m spectralgrad.schema` prints it), so the three never disagree.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from .errors import ConfigError, suggest
+
+__all__ = ["Field", "SECTIONS", "NAMED_SECTIONS", "check_section", "check_number", "reference"]
+
+_NO_DEFAULT = object()
+
+
+@dataclass(frozen=True)
+class Field:
+    """One key of a config table.
+
+    - `kind`: "float", "int", "bool", "str", "vec3", "scale" (a float or a vec3),
+      "spectrum", "table" (a table of strings), or "choice".
+    - `low`/`high`: bounds; `open_low`/`open_high` make them strict.
+    - `choices`: the allowed strings for "choice".
+    """
+
+    kind: str
+    default: Any = _NO_DEFAULT
+    doc: str = ""
+    unit: str = ""
+    low: float | None = None
+    high: float | None = None
+    open_low: bool = False
+    open_high: bool = False
+    choices: tuple[str, ...] = ()
+    only_for: tuple[str, ...] = ()  # object/light types this key applies to
+
+    @property
+    def required(self) -> bool:
+        return self.default is _NO_DEFAULT
+
+
+def check_number(value: Any, where: str, field: Field, integer: bool = False) -> float | int:
+    """Validate one number against a field's type and bounds."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        kind = "an integer" if integer else "a number"
+        raise ConfigError(where, f"expected {kind}", value)
+    if integer and not isinstance(value, int):
+        raise ConfigError(where, "expected an integer", value)
+    if not math.isfinite(value):
+        raise ConfigError(where, "must be finite", value)
+    if field.low is not None:
+        if value < field.low or (field.open_low and value == field.low):
+            op = ">" if field.open_low else ">="
+            raise ConfigError(where, f"must be {op} {field.low:g}", value)
+    if field.high is not None:
+        if value > field.high or (field.open_high and value == field.high):
+            op = "<" if field.open_high else "<="
+            raise ConfigError(where, f"must be {op} {field.high:g}", value)
+    return value
+
+
+def _check_value(value: Any, where: str, field: Field) -> Any:
+    kind = field.kind
+    if kind == "float":
+        return float(check_number(value, where, field))
+    if kind == "int":
+        return int(check_number(value, where, field, integer=True))
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise ConfigError(where, "expected true or false", value)
+        return value
+    if kind == "str":
+        if not isinstance(value, str):
+            raise ConfigError(where, "expected a string", value)
+        return value
+    if kind == "choice":
+        if not isinstance(value, str) or value not in field.choices:
+            hint = suggest(str(value), field.choices)
+            raise ConfigError(
+                where, f"expected one of {', '.join(field.choices)}{hint}", value
+            )
+        return value
+    if kind in ("vec3", "scale"):
+        if kind == "scale" and isinstance(value, int | float) and not isinstance(value, bool):
+            return float(check_number(value, where, field))
+        if not isinstance(value, list | tuple) or len(value) != 3:
+            what = "a number or a list of 3 numbers" if kind == "scale" else "a list of 3 numbers"
+            raise ConfigError(where, f"expected {what}", value)
+        return [float(check_number(x, f"{where}[{i}]", field)) for i, x in enumerate(value)]
+    if kind == "table":
+        if not isinstance(value, dict) or not all(isinstance(v, str) for v in value.values()):
+            raise ConfigError(where, "expected a table of names", value)
+        return dict(value)
+    if kind == "spectrum":
+        return value  # parsed by spectrum.parse_spectrum, which knows the grid
+    raise AssertionError(kind)
+
+
+def check_section(
+    table: Any, where: str, fields: dict[str, Field], kind: str | None = None
+) -> dict[str, Any]:
+    """Validate a config table against its fields and fill in defaults.
+
+    **Arguments:**
+
+    - `table`: the parsed TOML table.
+    - `where`: its dotted path, for messages.
+    - `fields`: the schema of that table.
+    - `kind`: the object or light type, for keys that apply to some types only.
+
+    **Returns:**
+
+    A new dict with every applicable key present.
+    """
+    if not isinstance(table, dict):
+        raise ConfigError(where, "expected a table", table)
+    applicable = {k: f for k, f in fields.items() if not f.only_for or kind in f.only_for}
+    for key in table:
+        if key not in applicable:
+            if key in fields:
+                raise ConfigError(f"{where}.{key}", f"does not apply to type '{kind}'")
+            raise ConfigError(f"{where}.{key}", f"unknown key{suggest(key, applicable)}")
+    out = {}
+    for key, field in applicable.items():
+        if key in table:
+            out[key] = _check_value(table[key], f"{where}.{key}", field)
+        elif field.required:
+            raise ConfigError(f"{where}.{key}", "is required")
+        else:
+            out[key] = field.default
+    return out
+
+
+WAVELENGTHS = {
+    "start": Field("float", 360.0, "lower edge of the first bin", "nm", low=200.0, high=2000.0),
+    "end": Field("float", 780.0, "upper edge of the last bin", "nm", low=200.0, high=2000.0),
+    "bins": Field("int", 42, "number of wavelength bins", "", low=1, high=4096),
+}
+
+RENDER = {
+    "width": Field("int", 640, "image width", "pixels", low=1, high=16384),
+    "height": Field("int", 480, "image height", "pixels", low=1, high=16384),
+    "supersampling": Field(
+        "int", 1, "camera rays per pixel along each axis (n x n, box filtered)", "", low=1, high=16
+    ),
+    "texel_density": Field(
+        "float", 8.0, "lightmap texels per world unit along a triangle's edges", "1/unit",
+        low=0.0, high=1e6, open_low=True,
+    ),
+    "max_texture_resolution": Field(
+        "int", 512, "cap on one triangle's texels along an edge", "texels", low=2, high=8192
+    ),
+    "shadows": Field("bool", True, "trace shadow rays for point and directional lights"),
+    "precision": Field(
+        "choice", "float32", "floating-point precision of every pass", choices=("float32", "float64")
+    ),
+    "chunk": Field(
+        "int", 65536, "rays traced at once (bounds peak memory)", "rays", low=256, high=1 << 24
+    ),
+}
+
+CAMERA = {
+    "position": Field("vec3", [0.0, 0.0, 5.0], "eye position", "world units"),
+    "look_at": Field("vec3", [0.0, 0.0, 0.0], "point at the centre of the image", "world units"),
+    "up": Field("vec3", [0.0, 1.0, 0.0], "up direction"),
+    "fov": Field(
+        "float", 60.0, "vertical field of view", "degrees", low=0.0, high=180.0,
+        open_low=True, open_high=True,
+    ),
+    "exposure": Field("float", 1.0, "multiplies the linear image", "", low=0.0),
+}
+
+AMBIENT = {
+    "spectrum": Field("spectrum", "D65", "spectrum of the ambient light"),
+    "intensity": Field("float", 0.0, "scale of the ambient spectrum", "", low=0.0),
+}
+
+LIGHT_TYPES = ("point", "directional")
+LIGHT = {
+    "type": Field("choice", "point", "light type", choices=LIGHT_TYPES),
+    "position": Field("vec3", _NO_DEFAULT, "light position", "world units", only_for=("point",)),
+    "direction": Field(
+        "vec3", _NO_DEFAULT, "direction the light travels", "", only_for=("directional",)
+    ),
+    "spectrum": Field("spectrum", "D65", "spectral shape"),
+    "intensity": Field(
+        "float", 1.0,
+        "scale: radiant intensity (point, irradiance = I cos / d^2) or irradiance (directional)",
+        "", low=0.0,
+    ),
+}
+
+MATERIAL = {
+    "diffuse": Field("spectrum", 0.8, "diffuse reflectance Kd, in [0, 1]"),
+    "ambient": Field("spectrum", None, "ambient reflectance Ka (default: the diffuse one)"),
+    "specular": Field("spectrum", None, "specular reflectance Ks (default: none)"),
+    "shininess": Field("float", 32.0, "Phong exponent n", "", low=0.0, high=1e5, open_low=True),
+}
+
+OBJECT_TYPES = ("room", "cube", "tetrahedron", "prism", "quad", "mesh")
+OBJECT = {
+    "type": Field("choice", _NO_DEFAULT, "primitive or mesh", choices=OBJECT_TYPES),
+    "material": Field("str", _NO_DEFAULT, "name of a table in [materials]"),
+    "face_materials": Field(
+        "table", {}, "material per face group, e.g. { left = \"red\" } (room: floor, ceiling, "
+        "left, right, back, front)",
+    ),
+    "position": Field("vec3", [0.0, 0.0, 0.0], "translation", "world units"),
+    "scale": Field(
+        "scale", 1.0, "uniform or per-axis scale (room default 10)", "", low=0.0, open_low=True
+    ),
+    "rotation": Field("vec3", [0.0, 0.0, 0.0], "Euler angles about x, then y, then z", "degrees"),
+    "smooth": Field("bool", False, "interpolate vertex normals instead of flat shading"),
+    "file": Field("str", _NO_DEFAULT, "mesh file (OBJ, PLY, STL, GLB), relative to the config",
+                  only_for=("mesh",)),
+    "apex_angle": Field(
+        "float", 60.0, "apex angle of the prism's cross-section", "degrees",
+        low=0.0, high=180.0, open_low=True, open_high=True, only_for=("prism",),
+    ),
+}
+
+# Sections holding one table; sections holding named tables.
+SECTIONS: dict[str, dict[str, Field]] = {
+    "wavelengths": WAVELENGTHS,
+    "render": RENDER,
+    "camera": CAMERA,
+    "ambient": AMBIENT,
+}
+NAMED_SECTIONS: dict[str, dict[str, Field]] = {
+    "lights": LIGHT,
+    "materials": MATERIAL,
+    "objects": OBJECT,
+}
+
+
+def reference() -> str:
+    """The config reference as Markdown tables (for the README)."""
+    lines = []
+    for name, fields in list(SECTIONS.items()) + list(NAMED_SECTIONS.items()):
+        header = f"[{name}.NAME]" if name in NAMED_SECTIONS else f"[{name}]"
+        lines += [f"#### `{header}`", "", "| key | type | unit | default | meaning |",
+                  "|---|---|---|---|---|"]
+        for key, f in fields.items():
+            default = "required" if f.required else ("—" if f.default is None else repr(f.default))
+            default = default.replace("'", '"').replace("True", "true").replace("False", "false")
+            kind = f.kind if f.kind != "choice" else " / ".join(f.choices)
+            doc = f.doc + (f" (only {', '.join(f.only_for)})" if f.only_for else "")
+            lines.append(f"| `{key}` | {kind} | {f.unit} | `{default}` | {doc} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    print(reference())
