@@ -80,9 +80,7 @@ def _check_value(value: Any, where: str, field: Field) -> Any:
     if kind == "choice":
         if not isinstance(value, str) or value not in field.choices:
             hint = suggest(str(value), field.choices)
-            raise ConfigError(
-                where, f"expected one of {', '.join(field.choices)}{hint}", value
-            )
+            raise ConfigError(where, f"expected one of {', '.join(field.choices)}{hint}", value)
         return value
     if kind in ("vec3", "scale"):
         if kind == "scale" and isinstance(value, int | float) and not isinstance(value, bool):
@@ -148,15 +146,23 @@ RENDER = {
         "int", 1, "camera rays per pixel along each axis (n x n, box filtered)", "", low=1, high=16
     ),
     "texel_density": Field(
-        "float", 8.0, "lightmap texels per world unit along a triangle's edges", "1/unit",
-        low=0.0, high=1e6, open_low=True,
+        "float",
+        8.0,
+        "lightmap texels per world unit along a triangle's edges",
+        "1/unit",
+        low=0.0,
+        high=1e6,
+        open_low=True,
     ),
     "max_texture_resolution": Field(
         "int", 512, "cap on one triangle's texels along an edge", "texels", low=2, high=8192
     ),
     "shadows": Field("bool", True, "trace shadow rays for point and directional lights"),
     "precision": Field(
-        "choice", "float32", "floating-point precision of every pass", choices=("float32", "float64")
+        "choice",
+        "float32",
+        "floating-point precision of every pass",
+        choices=("float32", "float64"),
     ),
     "chunk": Field(
         "int", 65536, "rays traced at once (bounds peak memory)", "rays", low=256, high=1 << 24
@@ -168,8 +174,14 @@ CAMERA = {
     "look_at": Field("vec3", [0.0, 0.0, 0.0], "point at the centre of the image", "world units"),
     "up": Field("vec3", [0.0, 1.0, 0.0], "up direction"),
     "fov": Field(
-        "float", 60.0, "vertical field of view", "degrees", low=0.0, high=180.0,
-        open_low=True, open_high=True,
+        "float",
+        60.0,
+        "vertical field of view",
+        "degrees",
+        low=0.0,
+        high=180.0,
+        open_low=True,
+        open_high=True,
     ),
     "exposure": Field("float", 1.0, "multiplies the linear image", "", low=0.0),
 }
@@ -188,9 +200,11 @@ LIGHT = {
     ),
     "spectrum": Field("spectrum", "D65", "spectral shape"),
     "intensity": Field(
-        "float", 1.0,
+        "float",
+        1.0,
         "scale: radiant intensity (point, irradiance = I cos / d^2) or irradiance (directional)",
-        "", low=0.0,
+        "",
+        low=0.0,
     ),
 }
 
@@ -206,7 +220,9 @@ OBJECT = {
     "type": Field("choice", _NO_DEFAULT, "primitive or mesh", choices=OBJECT_TYPES),
     "material": Field("str", _NO_DEFAULT, "name of a table in [materials]"),
     "face_materials": Field(
-        "table", {}, "material per face group, e.g. { left = \"red\" } (room: floor, ceiling, "
+        "table",
+        {},
+        'material per face group, e.g. { left = "red" } (room: floor, ceiling, '
         "left, right, back, front)",
     ),
     "position": Field("vec3", [0.0, 0.0, 0.0], "translation", "world units"),
@@ -215,11 +231,22 @@ OBJECT = {
     ),
     "rotation": Field("vec3", [0.0, 0.0, 0.0], "Euler angles about x, then y, then z", "degrees"),
     "smooth": Field("bool", False, "interpolate vertex normals instead of flat shading"),
-    "file": Field("str", _NO_DEFAULT, "mesh file (OBJ, PLY, STL, GLB), relative to the config",
-                  only_for=("mesh",)),
+    "file": Field(
+        "str",
+        _NO_DEFAULT,
+        "mesh file (OBJ, PLY, STL, GLB), relative to the config",
+        only_for=("mesh",),
+    ),
     "apex_angle": Field(
-        "float", 60.0, "apex angle of the prism's cross-section", "degrees",
-        low=0.0, high=180.0, open_low=True, open_high=True, only_for=("prism",),
+        "float",
+        60.0,
+        "apex angle of the prism's cross-section",
+        "degrees",
+        low=0.0,
+        high=180.0,
+        open_low=True,
+        open_high=True,
+        only_for=("prism",),
     ),
 }
 
@@ -242,8 +269,12 @@ def reference() -> str:
     lines = []
     for name, fields in list(SECTIONS.items()) + list(NAMED_SECTIONS.items()):
         header = f"[{name}.NAME]" if name in NAMED_SECTIONS else f"[{name}]"
-        lines += [f"#### `{header}`", "", "| key | type | unit | default | meaning |",
-                  "|---|---|---|---|---|"]
+        lines += [
+            f"#### `{header}`",
+            "",
+            "| key | type | unit | default | meaning |",
+            "|---|---|---|---|---|",
+        ]
         for key, f in fields.items():
             default = "required" if f.required else ("—" if f.default is None else repr(f.default))
             default = default.replace("'", '"').replace("True", "true").replace("False", "false")

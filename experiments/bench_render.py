@@ -1,0 +1,97 @@
+"""Render time of a scene: compile, first call, warm, camera-only, peak memory.
+
+    .venv/bin/python experiments/bench_render.py configs/room.toml --width 640 --height 480
+
+Prints one table; `--json FILE` also writes the numbers. Times are wall-clock
+on this machine; the host sometimes gives only one core's worth of CPU, so
+compare numbers from the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import resource
+import statistics
+import time
+
+import jax
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("config", nargs="?", default="configs/room.toml")
+    p.add_argument("--width", type=int)
+    p.add_argument("--height", type=int)
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--json")
+    args = p.parse_args(argv)
+
+    t0 = time.perf_counter()
+    import spectralgrad as sg
+    from spectralgrad import renderer
+    from spectralgrad.scene import parse_assignment
+
+    t_import = time.perf_counter() - t0
+    overrides = [parse_assignment(s) for s in args.set]
+    if args.width:
+        overrides.append(("render.width", args.width))
+    if args.height:
+        overrides.append(("render.height", args.height))
+    t0 = time.perf_counter()
+    scene = sg.load_scene(args.config, overrides)
+    t_load = time.perf_counter() - t0
+    st, data, params = scene.structure, scene.data, scene.params
+
+    # Compile time alone (ahead of time), then the first call of the cached path.
+    t0 = time.perf_counter()
+    renderer._lightmap_jit.lower(st, data, params).compile()
+    lm_shape = jax.eval_shape(functools.partial(renderer.lightmap_pass, st), data, params)
+    renderer._camera_jit.lower(st, data, params, lm_shape).compile()
+    t_compile = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    sg.render(scene).block_until_ready()
+    t_first = time.perf_counter() - t0
+
+    def timed(fn):
+        out = []
+        for _ in range(args.repeats):
+            t = time.perf_counter()
+            jax.block_until_ready(fn())
+            out.append(time.perf_counter() - t)
+        return statistics.median(out)
+
+    t_lightmap = timed(lambda: renderer._lightmap_jit(st, data, params))
+    lightmap = renderer._lightmap_jit(st, data, params)
+    t_camera = timed(lambda: renderer._camera_jit(st, data, params, lightmap))
+    t_full = t_lightmap + t_camera
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB -> MiB
+
+    rows = {
+        "config": args.config,
+        "image": f"{st.width}x{st.height}x{st.supersampling**2} spp",
+        "triangles": st.triangle_count,
+        "texels": st.texel_count,
+        "bins": st.grid.bins,
+        "import_s": t_import,
+        "load_s": t_load,
+        "compile_s": t_compile,
+        "first_render_s": t_first,
+        "warm_lightmap_s": t_lightmap,
+        "warm_camera_only_s": t_camera,
+        "warm_full_s": t_full,
+        "peak_rss_mib": peak,
+    }
+    width = max(map(len, rows))
+    for k, v in rows.items():
+        print(f"{k:<{width}}  {v:.4g}" if isinstance(v, float) else f"{k:<{width}}  {v}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(rows, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()

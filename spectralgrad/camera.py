@@ -1,0 +1,115 @@
+"""The camera pass: primary rays, nearest hit, texture lookup, specular.
+
+A pinhole camera (position, look-at point, up vector, vertical field of view)
+shoots `supersampling^2` rays per pixel on a regular sub-pixel grid. Each ray's
+nearest triangle is looked up in the lit textures (bilinear), and Phong's
+view-dependent specular term `Ks I (V.R)^n` is added per pixel, shadowed by the
+per-light visibility stored in the lightmap. Rays that hit nothing are black.
+The result is box filtered per pixel and converted to linear sRGB.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from . import geometry, raycast
+from .lightmap import Lightmap, light_directions
+from .world import World, shading_normal
+
+__all__ = ["camera_basis", "generate_rays", "project", "shade", "camera_pass"]
+
+
+def _normalise(v):
+    sq = jnp.sum(v * v, axis=-1, keepdims=True)
+    ok = sq > 0
+    return jnp.where(ok, v / jnp.sqrt(jnp.where(ok, sq, 1)), 0)
+
+
+def camera_basis(cam):
+    """(forward, right, up) unit vectors of a camera's parameters."""
+    forward = _normalise(cam["look_at"] - cam["position"])
+    right = _normalise(jnp.cross(forward, cam["up"]))
+    up = jnp.cross(right, forward)
+    return forward, right, up
+
+
+def generate_rays(width: int, height: int, supersampling: int, cam):
+    """Primary rays through a regular sub-pixel grid.
+
+    **Returns:**
+
+    `(origins, directions)`, each (H * W * ss^2, 3), pixel-major (row by row,
+    then the ss x ss sub-pixels of one pixel), unit directions.
+    """
+    ss = supersampling
+    forward, right, up = camera_basis(cam)
+    dtype = forward.dtype
+    half = jnp.tan(jnp.deg2rad(cam["fov"]) / 2)
+    aspect = width / height
+    sub = (jnp.arange(ss, dtype=dtype) + 0.5) / ss
+    px = (jnp.arange(width, dtype=dtype)[:, None] + sub[None, :]).reshape(-1)  # (W*ss,)
+    py = (jnp.arange(height, dtype=dtype)[:, None] + sub[None, :]).reshape(-1)  # (H*ss,)
+    x = (2 * px / width - 1) * half * aspect
+    y = (1 - 2 * py / height) * half
+    # (H, ss, W, ss) -> (H, W, ss, ss)
+    xx = jnp.broadcast_to(x.reshape(1, 1, width, ss), (height, ss, width, ss))
+    yy = jnp.broadcast_to(y.reshape(height, ss, 1, 1), (height, ss, width, ss))
+    xx = xx.transpose(0, 2, 1, 3).reshape(-1)
+    yy = yy.transpose(0, 2, 1, 3).reshape(-1)
+    d = forward + xx[:, None] * right + yy[:, None] * up
+    d = _normalise(d)
+    o = jnp.broadcast_to(cam["position"], d.shape)
+    return o, d
+
+
+def project(points, width: int, height: int, cam):
+    """Pixel coordinates (x right, y down, continuous; pixel centres at +0.5) of points."""
+    forward, right, up = camera_basis(cam)
+    rel = points - cam["position"]
+    z = rel @ forward
+    half = jnp.tan(jnp.deg2rad(cam["fov"]) / 2)
+    x = (rel @ right) / (z * half * width / height)
+    y = (rel @ up) / (z * half)
+    return jnp.stack([(x + 1) * width / 2, (1 - y) * height / 2], axis=-1)
+
+
+def shade(structure, data, params, world: World, lightmap: Lightmap, folded, origins, dirs):
+    """XYZ seen along each ray: lit texture plus specular (pure, jit-safe)."""
+    hit = raycast.nearest_hit(origins, dirs, world.tri, structure.ray_eps)
+    idx = jnp.where(hit.valid, hit.index, 0)
+    ti, tw = geometry.texel_coordinates(
+        (data["res_s"], data["res_t"], data["offset"]), idx, hit.u, hit.v
+    )
+    xyz = jnp.einsum("rk,rkc->rc", tw, lightmap.xyz[ti])
+    if structure.any_specular and structure.light_count:
+        points = origins + hit.t[:, None] * dirs
+        normal = shading_normal(world, idx, hit.u, hit.v, structure.any_smooth)
+        # Shade the side the viewer is on; lighting is one-sided like the lightmap.
+        ldir, _, fall = light_directions(structure, params, points)
+        ndotl = jnp.einsum("rc,rlc->rl", normal, ldir)
+        refl = 2 * ndotl[..., None] * normal[:, None, :] - ldir
+        vdotr = jnp.einsum("rc,rlc->rl", -dirs, refl)
+        m = data["tri_material"][idx]
+        shin = folded.shininess[m]
+        lit = (ndotl > 0) & (vdotr > 0)
+        base = jnp.where(lit, vdotr, 1)
+        spec = jnp.where(lit, base ** shin[:, None], 0)
+        vis = jnp.einsum("rk,rkl->rl", tw, lightmap.visibility[ti])
+        xyz = xyz + jnp.einsum("rl,rlc->rc", spec * fall * vis, folded.specular[m])
+    return jnp.where(hit.valid[:, None], xyz, 0)
+
+
+def camera_pass(structure, data, params, world: World, lightmap: Lightmap, folded):
+    """Render the (H, W, 3) linear sRGB image (pure, jit-safe, chunked over rays)."""
+    cam = params["camera"]
+    h, w, ss = structure.height, structure.width, structure.supersampling
+    origins, dirs = generate_rays(w, h, ss, cam)
+
+    def chunk(args):
+        o, d = args
+        return shade(structure, data, params, world, lightmap, folded, o, d)
+
+    xyz = raycast.chunked_map(chunk, (origins, dirs), structure.chunk)
+    xyz = xyz.reshape(h, w, ss * ss, 3).mean(axis=2)
+    rgb = jnp.einsum("ij,hwj->hwi", data["xyz_to_rgb"], xyz)
+    return rgb * cam["exposure"]

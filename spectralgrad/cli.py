@@ -1,0 +1,107 @@
+"""The `spectralgrad` command.
+
+    spectralgrad render CONFIG -o OUT [--set KEY=VALUE ...] [--width W] [--height H] [--quiet]
+    spectralgrad info CONFIG [--set KEY=VALUE ...]
+
+Every problem with the input prints one line naming the key or file and the
+value, and exits with code 2. Outputs are written atomically.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from .errors import ConfigError
+
+__all__ = ["main"]
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="spectralgrad", description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    def common(sp):
+        sp.add_argument("config", help="scene config (TOML)")
+        sp.add_argument(
+            "--set",
+            action="append",
+            default=[],
+            metavar="KEY=VALUE",
+            help="override a config value by its dotted path; VALUE is TOML",
+        )
+        sp.add_argument("--quiet", action="store_true", help="no progress output")
+
+    r = sub.add_parser("render", help="render a scene to PNG, EXR or NPY")
+    common(r)
+    r.add_argument("-o", "--output", required=True, help="output image (.png, .exr, .npy)")
+    r.add_argument("--width", type=int, help="image width (overrides render.width)")
+    r.add_argument("--height", type=int, help="image height (overrides render.height)")
+    i = sub.add_parser("info", help="print a scene's structure and which passes run")
+    common(i)
+    return p
+
+
+def _overrides(args) -> list:
+    from .scene import parse_assignment
+
+    out = [parse_assignment(text) for text in args.set]
+    for key in ("width", "height"):
+        value = getattr(args, key, None)
+        if value is not None:
+            out.append((f"render.{key}", value))
+    return out
+
+
+def _render(args) -> int:
+    from . import io
+    from .progress import Progress
+    from .renderer import render
+    from .scene import load_scene
+
+    progress = Progress(args.quiet)
+    out = io.check_output_path(args.output)
+    with progress.step(f"loading {args.config}"):
+        scene = load_scene(args.config, _overrides(args))
+    with progress.step("rendering (compiles on first use)"):
+        image = render(scene)
+        image.block_until_ready()
+    with progress.step(f"writing {out}"):
+        io.write_image(out, image)
+    return 0
+
+
+def _info(args) -> int:
+    from .scene import describe, load_scene
+
+    scene = load_scene(args.config, _overrides(args))
+    print(describe(scene))
+    return 0
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "render":
+            return _render(args)
+        return _info(args)
+    except ConfigError as e:
+        print(f"spectralgrad: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("spectralgrad: interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:  # a bug: say so in one line unless debugging
+        if os.environ.get("SPECTRALGRAD_DEBUG"):
+            raise
+        print(
+            f"spectralgrad: internal error: {type(e).__name__}: {e} "
+            "(set SPECTRALGRAD_DEBUG=1 for a traceback)",
+            file=sys.stderr,
+        )
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,87 @@
+"""Writing images: PNG (sRGB, 8-bit), EXR and NPY (linear sRGB, float32).
+
+Every file is written to a temporary file in the target directory and renamed
+into place, so a failed or interrupted write never leaves a partial output.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import pathlib
+import tempfile
+
+import numpy as np
+
+from . import observer
+from .errors import ConfigError
+
+__all__ = ["IMAGE_FORMATS", "check_output_path", "atomic_write", "write_image"]
+
+IMAGE_FORMATS = (".png", ".exr", ".npy")
+
+
+def check_output_path(path, formats=IMAGE_FORMATS) -> pathlib.Path:
+    """Fail early, before any work, if an output path cannot be written."""
+    path = pathlib.Path(path)
+    if formats and path.suffix.lower() not in formats:
+        raise ConfigError(
+            str(path), f"unknown output format; use one of {', '.join(formats)}", path.suffix
+        )
+    parent = path.parent if str(path.parent) else pathlib.Path(".")
+    if path.is_dir():
+        raise ConfigError(str(path), "is a directory")
+    if parent.exists() and not parent.is_dir():
+        raise ConfigError(str(path), f"{parent} is not a directory")
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ConfigError(str(path), f"cannot create the output directory: {e.strerror}") from None
+    if not os.access(parent, os.W_OK):
+        raise ConfigError(str(path), "the output directory is not writable")
+    return path
+
+
+@contextlib.contextmanager
+def atomic_write(path):
+    """Yield a temporary path beside `path`; rename it into place on success."""
+    path = pathlib.Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent or ".")
+    os.close(fd)
+    try:
+        yield pathlib.Path(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def _write_exr(path: pathlib.Path, rgb: np.ndarray) -> None:
+    import OpenEXR
+
+    channels = {"RGB": np.ascontiguousarray(rgb, dtype=np.float32)}
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    with OpenEXR.File(header, channels) as f:
+        f.write(str(path))
+
+
+def write_image(path, rgb) -> pathlib.Path:
+    """Write a linear sRGB (H, W, 3) image; the format follows the extension."""
+    from PIL import Image
+
+    path = check_output_path(path)
+    rgb = np.asarray(rgb, dtype=np.float32)
+    suffix = path.suffix.lower()
+    try:
+        with atomic_write(path) as tmp:
+            if suffix == ".png":
+                Image.fromarray(observer.to_uint8(rgb), "RGB").save(tmp, format="PNG")
+            elif suffix == ".npy":
+                with open(tmp, "wb") as f:
+                    np.save(f, rgb)
+            else:
+                _write_exr(tmp, rgb)
+    except OSError as e:
+        raise ConfigError(str(path), f"cannot write: {e.strerror or e}") from None
+    return path

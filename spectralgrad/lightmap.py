@@ -1,0 +1,133 @@
+"""The lightmap pass: ambient and diffuse light into per-triangle textures.
+
+Every triangle owns a grid of texels over the parallelogram spanned by its edges
+(see `geometry.texture_layout`). For each texel this pass computes, per light,
+the geometric factor of Phong's diffuse term (`max(0, N.L)`, over `d^2` for a
+point light) times the light's visibility (a shadow ray), and stores the texel's
+XYZ colour: `C @ (Ka * Ia) + sum_l C @ (Kd * I_l) * factor_l`, with the spectral
+products folded beforehand (`materials.fold`). It also keeps the per-light
+visibility, which the camera pass looks up for the specular term.
+
+It depends on lights, materials and geometry, never on the camera, so moving the
+camera reuses it.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from . import raycast
+from .world import World, shading_normal
+
+__all__ = ["Lightmap", "light_factors", "compute_lightmap"]
+
+
+class Lightmap(NamedTuple):
+    """Lit textures.
+
+    - `xyz`: (X, 3) the colour each texel reflects (ambient + diffuse, plus any
+      splatted beam light).
+    - `visibility`: (X, L) the fraction of each light that reaches the texel.
+    """
+
+    xyz: jax.Array
+    visibility: jax.Array
+
+
+def _safe_norm(v):
+    sq = jnp.sum(v * v, axis=-1)
+    ok = sq > 0
+    return jnp.where(ok, jnp.sqrt(jnp.where(ok, sq, 1)), 0)
+
+
+def light_directions(structure, params, points):
+    """Unit directions to each light, their distances and the inverse-square falloff.
+
+    **Returns:**
+
+    `(dirs (..., L, 3), dist (..., L), falloff (..., L))`; for directional
+    lights `dist` is `inf` and `falloff` is 1.
+    """
+    dirs, dist, fall = [], [], []
+    for name, kind in zip(structure.light_names, structure.light_kinds):
+        p = params["lights"][name]
+        if kind == "point":
+            vec = p["position"] - points
+            d = _safe_norm(vec)
+            ok = d > 0
+            safe_d = jnp.where(ok, d, 1)
+            dirs.append(jnp.where(ok[..., None], vec / safe_d[..., None], 0))
+            dist.append(d)
+            fall.append(jnp.where(ok, 1 / safe_d**2, 0))
+        else:
+            w = -p["direction"]
+            w = w / _safe_norm(w)
+            dirs.append(jnp.broadcast_to(w, points.shape))
+            dist.append(jnp.full(points.shape[:-1], jnp.inf, points.dtype))
+            fall.append(jnp.ones(points.shape[:-1], points.dtype))
+    return jnp.stack(dirs, -2), jnp.stack(dist, -1), jnp.stack(fall, -1)
+
+
+def light_factors(structure, params, world: World, tri_index, points, normals):
+    """Per-light diffuse factor `max(0, N.L) * falloff * visibility` and visibility.
+
+    **Arguments:**
+
+    - `tri_index`: (R,) the triangle each point lies on (its own shadow rays skip it).
+    - `points`, `normals`: (R, 3) positions and shading normals.
+
+    **Returns:**
+
+    `(factor (R, L), visibility (R, L))`.
+    """
+    dirs, dist, fall = light_directions(structure, params, points)
+    cos = jnp.maximum(jnp.einsum("rc,rlc->rl", normals, dirs), 0)
+    if structure.shadows:
+        eps = structure.ray_eps
+        # Offset along the geometric normal, to the side the light is on.
+        gn = world.normal[tri_index]
+        side = jnp.sign(jnp.einsum("rc,rlc->rl", gn, dirs))
+        vis = []
+        for l in range(structure.light_count):
+            origin = points + gn * (side[:, l, None] * eps)
+            blocked = raycast.occluded(
+                origin, dirs[:, l], dist[:, l] - 2 * eps, world.tri, eps, skip=tri_index
+            )
+            vis.append(jnp.where(blocked, 0.0, 1.0).astype(points.dtype))
+        visibility = jnp.stack(vis, -1)
+    else:
+        visibility = jnp.ones_like(cos)
+    return cos * fall * visibility, visibility
+
+
+def texel_positions(data, world: World):
+    """World position of every texel centre, its triangle and its (s, t)."""
+    idx = data["texel_tri"]
+    st = data["texel_st"]
+    tri = world.tri[idx]
+    s, t = st[:, 0], st[:, 1]
+    points = tri[:, 0] + s[:, None] * (tri[:, 1] - tri[:, 0]) + t[:, None] * (tri[:, 2] - tri[:, 0])
+    return idx, s, t, points
+
+
+def compute_lightmap(structure, data, params, world: World, folded) -> Lightmap:
+    """Light every texel (pure, jit-safe, chunked over texels)."""
+    idx, s, t, points = texel_positions(data, world)
+    normals = shading_normal(world, idx, s, t, structure.any_smooth)
+    material = data["tri_material"][idx]
+    n_lights = structure.light_count
+
+    def chunk(args):
+        i, p, nrm, m = args
+        xyz = folded.ambient[m]
+        if n_lights == 0:
+            return xyz, jnp.zeros((p.shape[0], 0), p.dtype)
+        factor, vis = light_factors(structure, params, world, i, p, nrm)
+        xyz = xyz + jnp.einsum("rl,rlc->rc", factor, folded.diffuse[m])
+        return xyz, vis
+
+    xyz, vis = raycast.chunked_map(chunk, (idx, points, normals, material), structure.chunk)
+    return Lightmap(xyz, vis)

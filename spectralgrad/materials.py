@@ -1,0 +1,96 @@
+"""Materials and lights as spectra on the scene's wavelength grid.
+
+Phong's terms are spectral: a material has an ambient reflectance `Ka(λ)`, a
+diffuse one `Kd(λ)` and optionally a specular one `Ks(λ)` with an exponent `n`.
+Each is folded with the observer (`C`, (3, N)) and with each light's spectrum
+once per parameter change, so per-texel and per-pixel work never touches the
+wavelength axis: a texel's colour is a (3,) sum over lights of a folded (3,)
+colour times a scalar geometric factor.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from .spectrum import evaluate_spectrum
+
+__all__ = ["Spectra", "evaluate_spectra", "Folded", "fold"]
+
+
+class Spectra(NamedTuple):
+    """Every spectrum of a scene on its grid.
+
+    - `ambient_light`: (N,) ambient spectrum times its intensity.
+    - `lights`: (L, N) each light's spectrum times its intensity.
+    - `ka`, `kd`, `ks`: (M, N) reflectances per material (`ks` zero where a
+      material has no specular term).
+    - `shininess`: (M,).
+    """
+
+    ambient_light: jax.Array
+    lights: jax.Array
+    ka: jax.Array
+    kd: jax.Array
+    ks: jax.Array
+    shininess: jax.Array
+
+
+def _spectrum(structure, params, path, edges):
+    node = params
+    for key in path.split("."):
+        node = node[key]
+    return evaluate_spectrum(structure.spectrum_spec(path), node, edges)
+
+
+def evaluate_spectra(structure, data, params) -> Spectra:
+    """Evaluate every light and material spectrum (pure, jit-safe)."""
+    edges = data["edges"]
+    n = structure.grid.bins
+    dtype = edges.dtype
+    amb = _spectrum(structure, params, "ambient.spectrum", edges) * params["ambient"]["intensity"]
+    lights = [
+        _spectrum(structure, params, f"lights.{name}.spectrum", edges)
+        * params["lights"][name]["intensity"]
+        for name in structure.light_names
+    ]
+    lights = jnp.stack(lights) if lights else jnp.zeros((0, n), dtype)
+    ka, kd, ks, shin = [], [], [], []
+    for name, has_a, has_s in zip(
+        structure.material_names, structure.material_has_ambient, structure.material_has_specular
+    ):
+        d = _spectrum(structure, params, f"materials.{name}.diffuse", edges)
+        kd.append(d)
+        ka.append(_spectrum(structure, params, f"materials.{name}.ambient", edges) if has_a else d)
+        ks.append(
+            _spectrum(structure, params, f"materials.{name}.specular", edges)
+            if has_s
+            else jnp.zeros((n,), dtype)
+        )
+        shin.append(params["materials"][name]["shininess"])
+    return Spectra(amb, lights, jnp.stack(ka), jnp.stack(kd), jnp.stack(ks), jnp.stack(shin))
+
+
+class Folded(NamedTuple):
+    """Spectra folded with the observer: XYZ colours, no wavelength axis left.
+
+    - `ambient`: (M, 3) `C @ (Ka * Ia)`.
+    - `diffuse`: (M, L, 3) `C @ (Kd * I_l)`.
+    - `specular`: (M, L, 3) `C @ (Ks * I_l)`.
+    - `shininess`: (M,) Phong exponents.
+    """
+
+    ambient: jax.Array
+    diffuse: jax.Array
+    specular: jax.Array
+    shininess: jax.Array
+
+
+def fold(cmf, spectra: Spectra) -> Folded:
+    """Fold materials and lights into the observer's (3, N) matrix."""
+    ambient = jnp.einsum("cn,mn,n->mc", cmf, spectra.ka, spectra.ambient_light)
+    diffuse = jnp.einsum("cn,mn,ln->mlc", cmf, spectra.kd, spectra.lights)
+    specular = jnp.einsum("cn,mn,ln->mlc", cmf, spectra.ks, spectra.lights)
+    return Folded(ambient, diffuse, specular, spectra.shininess)

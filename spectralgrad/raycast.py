@@ -1,0 +1,229 @@
+"""Nearest-hit and occlusion queries against a triangle soup.
+
+The brute-force kernel is a `lax.scan` over triangles that carries, for every ray
+of a chunk, the nearest `t` so far and its triangle index: on XLA:CPU this beats a
+(rays x triangles) tile reduced by `argmin` several times over (see
+`../shared/MEASUREMENTS.md`).
+
+Gradients: choosing *which* triangle a ray hits is piecewise constant, so the
+choice is made without gradient, and only the chosen triangle's intersection
+(`t` and the barycentrics) is recomputed with gradient. That costs about one
+forward pass instead of 20-40 and gives the same derivative almost everywhere.
+
+Every division a ray can make singular (a ray parallel to a triangle's plane, a
+zero-area triangle) uses the double-`where` pattern, so neither the value nor
+its gradient is ever NaN.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+__all__ = ["Hit", "intersect", "nearest_hit", "occluded", "chunked_map"]
+
+
+class Hit(NamedTuple):
+    """The nearest intersection of each ray.
+
+    - `index`: (R,) int32 triangle index, -1 where the ray hits nothing.
+    - `t`: (R,) distance along the (unit) direction; 0 where nothing is hit.
+    - `u`, `v`: (R,) barycentric coordinates of the hit along `b - a` and `c - a`.
+    """
+
+    index: jax.Array
+    t: jax.Array
+    u: jax.Array
+    v: jax.Array
+
+    @property
+    def valid(self) -> jax.Array:
+        return self.index >= 0
+
+
+def _safe_reciprocal(x: jax.Array, tiny: float) -> tuple[jax.Array, jax.Array]:
+    ok = jnp.abs(x) > tiny
+    safe = jnp.where(ok, x, jnp.ones_like(x))
+    return jnp.where(ok, 1.0 / safe, jnp.zeros_like(x)), ok
+
+
+def _cross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def intersect(origin, direction, a, e1, e2):
+    """Möller–Trumbore intersection of rays with triangles (broadcasting).
+
+    **Arguments:**
+
+    - `origin`, `direction`: (..., 3) rays.
+    - `a`, `e1`, `e2`: (..., 3) a triangle's first vertex and its edges `b - a`, `c - a`.
+
+    **Returns:**
+
+    `(t, u, v, ok)`: the ray parameter, the barycentrics along `e1` and `e2`, and
+    whether the ray's line meets the triangle's plane at all (not parallel). NaN
+    free in value and gradient.
+    """
+    o, d = [origin[..., k] for k in range(3)], [direction[..., k] for k in range(3)]
+    a, e1, e2 = (
+        [a[..., k] for k in range(3)],
+        [e1[..., k] for k in range(3)],
+        [e2[..., k] for k in range(3)],
+    )
+    p = _cross(d, e2)
+    det = _dot(e1, p)
+    scale = jnp.sqrt(_dot(e1, e1) * _dot(e2, e2))
+    inv, ok = _safe_reciprocal(det, 1e-12 * scale + 1e-30)
+    sv = (o[0] - a[0], o[1] - a[1], o[2] - a[2])
+    u = _dot(sv, p) * inv
+    q = _cross(sv, e1)
+    v = _dot(d, q) * inv
+    t = _dot(e2, q) * inv
+    return t, u, v, ok
+
+
+def _scan_triangles(origin, direction, tri, step_fn, init):
+    """Scan over triangles with rays in structure-of-arrays form (no gradient).
+
+    XLA:CPU vectorises per-component (R,) arrays far better than (R, 3) ones
+    (about 17x on the room scene), so the hot loop never forms a 3-vector.
+    """
+    o = [origin[:, k] for k in range(3)]
+    d = [direction[:, k] for k in range(3)]
+    # Rounding can put a ray through a shared edge outside both triangles; a
+    # relative tolerance of a few ulps closes that crack (an overlap is harmless).
+    tol = 16 * jnp.finfo(origin.dtype).eps
+    a = tri[:, 0]
+    e1 = tri[:, 1] - a
+    e2 = tri[:, 2] - a
+
+    def step(carry, xs):
+        i, ai, e1i, e2i = xs
+        px = d[1] * e2i[2] - d[2] * e2i[1]
+        py = d[2] * e2i[0] - d[0] * e2i[2]
+        pz = d[0] * e2i[1] - d[1] * e2i[0]
+        det = e1i[0] * px + e1i[1] * py + e1i[2] * pz
+        inv = 1.0 / det  # inf for a parallel ray: u, v become inf/nan and fail the test
+        sx, sy, sz = o[0] - ai[0], o[1] - ai[1], o[2] - ai[2]
+        u = (sx * px + sy * py + sz * pz) * inv
+        qx = sy * e1i[2] - sz * e1i[1]
+        qy = sz * e1i[0] - sx * e1i[2]
+        qz = sx * e1i[1] - sy * e1i[0]
+        v = (d[0] * qx + d[1] * qy + d[2] * qz) * inv
+        t = (e2i[0] * qx + e2i[1] * qy + e2i[2] * qz) * inv
+        inside = (u >= -tol) & (v >= -tol) & (u + v <= 1 + tol)
+        return step_fn(carry, i, t, inside), None
+
+    idx = jnp.arange(tri.shape[0], dtype=jnp.int32)
+    out, _ = jax.lax.scan(step, init, (idx, a, e1, e2))
+    return out
+
+
+def _nearest_index(origin, direction, tri, tmin, skip):
+    """Index of the nearest triangle for each ray, without gradient."""
+    inf = jnp.asarray(jnp.inf, origin.dtype)
+    n = origin.shape[0]
+
+    def step(carry, i, t, inside):
+        best_t, best_i = carry
+        hit = inside & (t > tmin) & (t < best_t) & (skip != i)
+        return jnp.where(hit, t, best_t), jnp.where(hit, i, best_i)
+
+    init = (jnp.full((n,), inf), jnp.full((n,), -1, jnp.int32))
+    return _scan_triangles(origin, direction, tri, step, init)[1]
+
+
+def nearest_hit(origin, direction, tri, tmin, skip=None) -> Hit:
+    """The nearest triangle hit by each ray with `t > tmin`.
+
+    **Arguments:**
+
+    - `origin`, `direction`: (R, 3) rays (directions need not be unit; `t` is in
+      units of `direction`).
+    - `tri`: (T, 3, 3) triangle vertices.
+    - `tmin`: rays ignore hits closer than this (self-intersection guard).
+    - `skip`: optional (R,) triangle index each ray ignores (its own surface).
+
+    **Returns:**
+
+    A `Hit`, differentiable with respect to rays and triangles through `t`, `u`, `v`.
+    """
+    if skip is None:
+        skip = jnp.full(origin.shape[:1], -1, jnp.int32)
+    index = _nearest_index(*jax.lax.stop_gradient((origin, direction, tri)), tmin, skip)
+    valid = index >= 0
+    safe = jnp.where(valid, index, 0)
+    a, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    t, u, v, _ = intersect(origin, direction, a[safe], e1[safe], e2[safe])
+    zero = jnp.zeros_like(t)
+    return Hit(
+        index=index,
+        t=jnp.where(valid, t, zero),
+        u=jnp.where(valid, u, zero),
+        v=jnp.where(valid, v, zero),
+    )
+
+
+def occluded(origin, direction, tmax, tri, tmin, skip=None) -> jax.Array:
+    """Whether anything lies on each ray between `tmin` and `tmax` (no gradient).
+
+    **Arguments:**
+
+    - `origin`, `direction`: (R, 3) shadow rays.
+    - `tmax`: (R,) the distance to the light in units of `direction` (`inf` for a
+      directional light).
+    - `tri`: (T, 3, 3) triangles; `tmin`: the self-intersection guard.
+    - `skip`: optional (R,) triangle index each ray ignores.
+
+    **Returns:**
+
+    (R,) bool.
+    """
+    origin, direction, tmax, tri = jax.lax.stop_gradient((origin, direction, tmax, tri))
+    if skip is None:
+        skip = jnp.full(origin.shape[:1], -1, jnp.int32)
+
+    def step(blocked, i, t, inside):
+        return blocked | (inside & (t > tmin) & (t < tmax) & (skip != i))
+
+    return _scan_triangles(origin, direction, tri, step, jnp.zeros(origin.shape[:1], bool))
+
+
+def chunked_map(fn, args, chunk: int):
+    """Apply `fn` to the leading axis of `args` in chunks of `chunk` rows.
+
+    Bounds peak memory for large ray batches: `fn` sees (chunk, ...) arrays and the
+    last chunk is padded by repeating row 0 (its results are dropped).
+
+    **Arguments:**
+
+    - `fn`: a function of a pytree of (chunk, ...) arrays returning a pytree of
+      (chunk, ...) arrays.
+    - `args`: a pytree of arrays sharing the leading axis length R.
+    - `chunk`: the static chunk size.
+
+    **Returns:**
+
+    `fn`'s outputs for all R rows.
+    """
+    leaves = jax.tree_util.tree_leaves(args)
+    n = leaves[0].shape[0]
+    if n <= chunk:
+        return fn(args)
+    n_chunks = -(-n // chunk)
+    pad = n_chunks * chunk - n
+
+    def split(x):
+        if pad:
+            x = jnp.concatenate([x, jnp.broadcast_to(x[:1], (pad,) + x.shape[1:])], axis=0)
+        return x.reshape((n_chunks, chunk) + x.shape[1:])
+
+    out = jax.lax.map(fn, jax.tree_util.tree_map(split, args))
+    return jax.tree_util.tree_map(lambda y: y.reshape((n_chunks * chunk,) + y.shape[2:])[:n], out)

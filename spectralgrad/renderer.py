@@ -1,0 +1,110 @@
+"""Composing the passes: jit entry points and the cache of lit textures.
+
+The pure composition is `render_image(structure, data, params)`: differentiable
+end to end, what `jax.grad` and the fitter use. `render(scene)` adds the cache
+the design asks for: the lightmap pass depends on every parameter except the
+camera's, so a render whose non-camera parameters equal the last one's reuses
+the lit textures and runs only the camera pass.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import jax
+import numpy as np
+
+from .camera import camera_pass
+from .lightmap import Lightmap, compute_lightmap
+from .materials import evaluate_spectra, fold
+from .world import build_world
+
+__all__ = ["render", "render_image", "lightmap_pass", "camera_only", "make_renderer"]
+
+
+def _prepare(structure, data, params):
+    world = build_world(structure, data, params)
+    folded = fold(data["cmf"], evaluate_spectra(structure, data, params))
+    return world, folded
+
+
+def lightmap_pass(structure, data, params) -> Lightmap:
+    """The lit textures of a scene (pure)."""
+    world, folded = _prepare(structure, data, params)
+    return compute_lightmap(structure, data, params, world, folded)
+
+
+def camera_only(structure, data, params, lightmap: Lightmap):
+    """The camera pass over given lit textures (pure)."""
+    world, folded = _prepare(structure, data, params)
+    return camera_pass(structure, data, params, world, lightmap, folded)
+
+
+def render_image(structure, data, params):
+    """The (H, W, 3) linear sRGB image of a scene (pure, differentiable)."""
+    world, folded = _prepare(structure, data, params)
+    lightmap = compute_lightmap(structure, data, params, world, folded)
+    return camera_pass(structure, data, params, world, lightmap, folded)
+
+
+_lightmap_jit = jax.jit(lightmap_pass, static_argnums=0)
+_camera_jit = jax.jit(camera_only, static_argnums=0)
+_render_jit = jax.jit(render_image, static_argnums=0)
+
+
+def make_renderer(scene):
+    """A jit-compiled `params -> image` function for a scene (for fitting and grads)."""
+    return jax.jit(functools.partial(render_image, scene.structure, scene.data))
+
+
+def _lighting_leaves(params) -> list[Any]:
+    return jax.tree_util.tree_leaves({k: v for k, v in params.items() if k != "camera"})
+
+
+def _same(a: list, b: list) -> bool:
+    if len(a) != len(b):
+        return False
+    for x, y in zip(a, b):
+        if x is y:
+            continue
+        if x.shape != y.shape or not np.array_equal(np.asarray(x), np.asarray(y)):
+            return False
+    return True
+
+
+def render(scene, params=None):
+    """Render a scene to an (H, W, 3) linear sRGB array.
+
+    Compiled once per scene structure; changing a parameter value never
+    recompiles. When only camera parameters changed since the last render of
+    this scene, the lit textures are reused. Under a JAX transformation
+    (`jax.grad`, `jax.jit`, ...) the full differentiable pipeline runs.
+
+    **Arguments:**
+
+    - `scene`: a `Scene` from `load_scene`.
+    - `params`: a parameter pytree like `scene.params` (default: `scene.params`).
+
+    **Returns:**
+
+    A JAX array of shape (height, width, 3).
+    """
+    params = scene.params if params is None else params
+    leaves = jax.tree_util.tree_leaves(params)
+    if any(isinstance(x, jax.core.Tracer) for x in leaves):
+        return render_image(scene.structure, scene.data, params)
+    lighting = _lighting_leaves(params)
+    cache = scene._cache
+    if "lightmap" in cache and _same(cache["lighting"], lighting):
+        lightmap = cache["lightmap"]
+    else:
+        lightmap = _lightmap_jit(scene.structure, scene.data, params)
+        cache["lightmap"], cache["lighting"] = lightmap, lighting
+    return _camera_jit(scene.structure, scene.data, params, lightmap)
+
+
+def render_uncached(scene, params=None):
+    """Render with the single compiled function (no lightmap reuse)."""
+    params = scene.params if params is None else params
+    return _render_jit(scene.structure, scene.data, params)

@@ -1,0 +1,510 @@
+"""A scene: static structure, constant data, and a pytree of parameters.
+
+`load_scene` turns a config (a TOML file or a dict) into a `Scene`:
+
+- `structure` (`Structure`, frozen and hashable): everything that decides the
+  shapes of arrays and which passes run (wavelength grid, resolutions, triangle
+  and texel counts, light kinds, which spectra are which kind). Compiled
+  functions take it as a static argument; it is never traced.
+- `data` (a dict of arrays): constants computed once at load time (local
+  triangles, texture layout, colour matching functions). Traced, never
+  differentiated.
+- `params` (a nested dict of arrays mirroring the config's dotted paths):
+  everything a user may change or fit. Changing a value never recompiles.
+"""
+
+from __future__ import annotations
+
+import copy
+import pathlib
+import tomllib
+from dataclasses import dataclass, field
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import geometry, observer, schema
+from .errors import ConfigError, suggest
+from .spectrum import SpectrumSpec, WavelengthGrid, evaluate_spectrum, parse_spectrum
+
+__all__ = [
+    "Scene",
+    "Structure",
+    "load_config",
+    "load_scene",
+    "set_by_path",
+    "get_by_path",
+    "replace",
+    "parse_assignment",
+]
+
+
+@dataclass(frozen=True)
+class Structure:
+    """The static part of a scene: hashable, decided at load time, never traced."""
+
+    grid: WavelengthGrid
+    width: int
+    height: int
+    supersampling: int
+    shadows: bool
+    dtype: str
+    chunk: int
+    ray_eps: float
+    light_names: tuple[str, ...]
+    light_kinds: tuple[str, ...]
+    material_names: tuple[str, ...]
+    material_has_ambient: tuple[bool, ...]
+    material_has_specular: tuple[bool, ...]
+    object_names: tuple[str, ...]
+    object_slices: tuple[tuple[int, int], ...]
+    object_smooth: tuple[bool, ...]
+    triangle_count: int
+    texel_count: int
+    spectra: tuple[tuple[str, SpectrumSpec], ...]
+
+    @property
+    def light_count(self) -> int:
+        return len(self.light_names)
+
+    @property
+    def any_specular(self) -> bool:
+        return any(self.material_has_specular)
+
+    @property
+    def any_smooth(self) -> bool:
+        return any(self.object_smooth)
+
+    def spectrum_spec(self, path: str) -> SpectrumSpec:
+        return dict(self.spectra)[path]
+
+    def passes(self) -> list[tuple[str, bool, str]]:
+        """Each pass with whether it runs and why (what `spectralgrad info` shows)."""
+        lights = self.light_count
+        out = [
+            ("lightmap: ambient + diffuse", True, f"{self.texel_count} texels, {lights} lights"),
+            (
+                "shadow rays",
+                self.shadows and lights > 0,
+                "render.shadows = false"
+                if not self.shadows
+                else ("no point or directional light" if lights == 0 else f"{lights} per texel"),
+            ),
+            (
+                "specular",
+                self.any_specular and lights > 0,
+                "no material has a specular term"
+                if not self.any_specular
+                else ("no light" if lights == 0 else "per pixel"),
+            ),
+            ("camera", True, f"{self.width}x{self.height}, {self.supersampling**2} rays/pixel"),
+            ("beam pass (dispersion)", False, "no dielectric material and no beam source"),
+            ("fluorescence", False, "no fluorescent material"),
+        ]
+        return out
+
+
+@dataclass(eq=False)
+class Scene:
+    """A loaded scene (see the module docstring)."""
+
+    structure: Structure
+    data: dict[str, Any]
+    params: dict[str, Any]
+    config: dict[str, Any]
+    base_dir: pathlib.Path
+    surface_names: tuple[str, ...]
+    _cache: dict = field(default_factory=dict, repr=False)
+
+    def with_params(self, params) -> Scene:
+        """A scene that shares structure and data but has other parameter values."""
+        return Scene(
+            self.structure, self.data, params, self.config, self.base_dir, self.surface_names
+        )
+
+    def replace(self, path: str, value) -> Scene:
+        """A scene whose parameter at the dotted `path` has a new value."""
+        return self.with_params(replace(self.params, path, value))
+
+
+# --------------------------------------------------------------------------- paths
+
+
+def get_by_path(tree: dict, path: str):
+    """The value at a dotted path in a nested dict; `ConfigError` if absent."""
+    node = tree
+    parts = path.split(".")
+    for i, key in enumerate(parts):
+        if not isinstance(node, dict) or key not in node:
+            here = ".".join(parts[:i])
+            valid = list(node) if isinstance(node, dict) else []
+            where = ".".join(parts[: i + 1])
+            msg = "no such parameter" + suggest(key, valid)
+            if here and not valid:
+                msg = f"'{here}' has no sub-keys"
+            raise ConfigError(where, msg)
+        node = node[key]
+    return node
+
+
+def replace(params: dict, path: str, value) -> dict:
+    """A copy of `params` with the leaf at the dotted `path` replaced.
+
+    Nothing is mutated: the dicts along the path are copied, the other leaves
+    are shared. The new value takes the old leaf's dtype and must have its shape
+    (a scalar is broadcast).
+
+    **Arguments:**
+
+    - `params`: a scene's parameter pytree.
+    - `path`: e.g. `"lights.lamp.position"`.
+    - `value`: an array-like.
+
+    **Returns:**
+
+    The new pytree.
+    """
+    old = get_by_path(params, path)
+    if isinstance(old, dict):
+        raise ConfigError(path, f"is a group of parameters ({', '.join(old)}), not one")
+    if isinstance(value, jax.core.Tracer):
+        new = jnp.broadcast_to(value.astype(old.dtype), old.shape)
+    else:
+        new = jnp.asarray(value, dtype=old.dtype)
+        if new.shape != old.shape:
+            if new.ndim == 0:
+                new = jnp.broadcast_to(new, old.shape)
+            else:
+                raise ConfigError(path, f"expected shape {old.shape}", np.asarray(value).tolist())
+    parts = path.split(".")
+
+    def rebuild(node, i):
+        out = dict(node)
+        out[parts[i]] = new if i == len(parts) - 1 else rebuild(node[parts[i]], i + 1)
+        return out
+
+    return rebuild(params, 0)
+
+
+def set_by_path(config: dict, path: str, value) -> dict:
+    """A deep copy of a raw config with the key at a dotted path set (for `--set`)."""
+    out = copy.deepcopy(config)
+    node = out
+    parts = path.split(".")
+    for i, key in enumerate(parts[:-1]):
+        nxt = node.get(key)
+        if nxt is None:
+            nxt = node[key] = {}
+        elif not isinstance(nxt, dict):
+            if key == "spectrum" or parts[i - 1 : i] == ["spectrum"]:
+                nxt = node[key] = {}
+            else:
+                raise ConfigError(".".join(parts[: i + 1]), "is a value, not a table", nxt)
+        node = nxt
+    node[parts[-1]] = value
+    return out
+
+
+def parse_assignment(text: str) -> tuple[str, Any]:
+    """Parse `KEY=VALUE` with the value read as TOML (a bare word is a string)."""
+    if "=" not in text:
+        raise ConfigError("--set", "expected KEY=VALUE", text)
+    key, raw = text.split("=", 1)
+    key = key.strip()
+    if not key or any(not part for part in key.split(".")):
+        raise ConfigError("--set", "expected a dotted key before '='", text)
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+        if not value:
+            raise ConfigError(key, "has no value", text) from None
+    return key, value
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def load_config(source) -> tuple[dict, pathlib.Path]:
+    """Read a TOML file (or take a dict) and return it with its base directory."""
+    if isinstance(source, dict):
+        return copy.deepcopy(source), pathlib.Path.cwd()
+    path = pathlib.Path(source)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(str(path), "no such config file") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(str(path), f"cannot read the config: {e}") from None
+    try:
+        config = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(str(path), f"invalid TOML: {e}") from None
+    return config, path.resolve().parent
+
+
+def _validate(config: dict) -> dict:
+    top = set(schema.SECTIONS) | set(schema.NAMED_SECTIONS)
+    for key in config:
+        if key not in top:
+            raise ConfigError(key, f"unknown section{suggest(key, top)}")
+    out: dict[str, Any] = {}
+    for name, fields in schema.SECTIONS.items():
+        out[name] = schema.check_section(config.get(name, {}), name, fields)
+    for name, fields in schema.NAMED_SECTIONS.items():
+        tables = config.get(name, {})
+        if not isinstance(tables, dict):
+            raise ConfigError(name, "expected tables [" + name + ".NAME]", tables)
+        out[name] = {}
+        for item, table in tables.items():
+            kind = None
+            if isinstance(table, dict) and "type" in fields:
+                kind = table.get("type", fields["type"].default)
+                schema._check_value(kind, f"{name}.{item}.type", fields["type"])
+            checked = schema.check_section(table, f"{name}.{item}", fields, kind)
+            if name == "objects" and kind == "room" and "scale" not in table:
+                checked["scale"] = 10.0
+            out[name][item] = checked
+    w = out["wavelengths"]
+    if w["end"] <= w["start"]:
+        raise ConfigError(
+            "wavelengths.end", f"must be above wavelengths.start ({w['start']:g})", w["end"]
+        )
+    if not out["objects"]:
+        raise ConfigError("objects", "the scene has no objects")
+    for oname, obj in out["objects"].items():
+        for key, mname in [("material", obj["material"])] + [
+            (f"face_materials.{g}", m) for g, m in obj["face_materials"].items()
+        ]:
+            if mname not in out["materials"]:
+                raise ConfigError(
+                    f"objects.{oname}.{key}",
+                    f"no such material{suggest(mname, out['materials'])}",
+                    mname,
+                )
+    cam = out["camera"]
+    view = np.subtract(cam["look_at"], cam["position"])
+    if np.linalg.norm(view) == 0:
+        raise ConfigError("camera.look_at", "must differ from camera.position", cam["look_at"])
+    if np.linalg.norm(np.cross(view, cam["up"])) <= 1e-9 * np.linalg.norm(view) * max(
+        np.linalg.norm(cam["up"]), 1e-300
+    ):
+        raise ConfigError("camera.up", "must not be parallel to the view direction", cam["up"])
+    for lname, light in out["lights"].items():
+        if light["type"] == "directional" and np.linalg.norm(light["direction"]) == 0:
+            raise ConfigError(f"lights.{lname}.direction", "must not be zero", light["direction"])
+    return out
+
+
+def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
+    """Load and validate a scene.
+
+    **Arguments:**
+
+    - `source`: a path to a TOML config, or a dict of the same shape.
+    - `overrides`: `(dotted key, value)` pairs applied to the config before it is
+      validated (what `--set` does).
+
+    **Returns:**
+
+    A `Scene`. Every problem raises `ConfigError` naming the key or file.
+    """
+    raw, base_dir = load_config(source)
+    for key, value in overrides or []:
+        raw = set_by_path(raw, key, value)
+    cfg = _validate(raw)
+    if cfg["render"]["precision"] == "float64":
+        jax.config.update("jax_enable_x64", True)
+    dtype = np.dtype(cfg["render"]["precision"])
+    w = cfg["wavelengths"]
+    grid = WavelengthGrid(w["start"], w["end"], w["bins"])
+
+    params: dict[str, Any] = {}
+    spectra: list[tuple[str, SpectrumSpec]] = []
+
+    def spectrum(value, where):
+        spec, leaves = parse_spectrum(value, where, base_dir, grid)
+        spectra.append((where, spec))
+        return leaves
+
+    def vec(x):
+        return np.asarray(x, dtype=np.float64)
+
+    cam = cfg["camera"]
+    params["camera"] = {k: vec(cam[k]) for k in ("position", "look_at", "up", "fov", "exposure")}
+    params["ambient"] = {
+        "spectrum": spectrum(cfg["ambient"]["spectrum"], "ambient.spectrum"),
+        "intensity": vec(cfg["ambient"]["intensity"]),
+    }
+    params["lights"] = {}
+    for name, light in cfg["lights"].items():
+        key = "position" if light["type"] == "point" else "direction"
+        params["lights"][name] = {
+            key: vec(light[key]),
+            "spectrum": spectrum(light["spectrum"], f"lights.{name}.spectrum"),
+            "intensity": vec(light["intensity"]),
+        }
+    params["materials"] = {}
+    for name, mat in cfg["materials"].items():
+        entry = {"diffuse": spectrum(mat["diffuse"], f"materials.{name}.diffuse")}
+        for term in ("ambient", "specular"):
+            if mat[term] is not None:
+                entry[term] = spectrum(mat[term], f"materials.{name}.{term}")
+        entry["shininess"] = vec(mat["shininess"])
+        params["materials"][name] = entry
+
+    # Geometry: local triangles per object, in canonical vertex order.
+    material_index = {m: i for i, m in enumerate(cfg["materials"])}
+    tris, normals, tri_material, slices, surfaces = [], [], [], [], []
+    params["objects"] = {}
+    start = 0
+    for name, obj in cfg["objects"].items():
+        where = f"objects.{name}"
+        if obj["type"] == "mesh":
+            path = (base_dir / obj["file"]).resolve()
+            mesh = geometry.load_mesh(path, f"{where}.file")
+        else:
+            opts = {"apex_angle": obj["apex_angle"]} if obj["type"] == "prism" else {}
+            mesh = geometry.primitive(obj["type"], opts, where)
+        groups = set(mesh.face_groups)
+        for g in obj["face_materials"]:
+            if g not in groups:
+                raise ConfigError(
+                    f"{where}.face_materials.{g}", f"no such face group{suggest(g, sorted(groups))}"
+                )
+        local = mesh.vertices[mesh.faces]
+        vn = mesh.vertex_normals[mesh.faces]
+        params["objects"][name] = {
+            "position": vec(obj["position"]),
+            "scale": vec(obj["scale"]),
+            "rotation": vec(obj["rotation"]),
+        }
+        world = np.asarray(
+            geometry.transform(
+                local.reshape(-1, 3), vec(obj["position"]), vec(obj["scale"]), vec(obj["rotation"])
+            )
+        ).reshape(-1, 3, 3)
+        order = geometry.canonical_vertex_order(world)
+        rows = np.arange(len(local))[:, None]
+        tris.append((local[rows, order], world[rows, order]))
+        normals.append(vn[rows, order])
+        for group in mesh.face_groups:
+            m = obj["face_materials"].get(group, obj["material"])
+            tri_material.append(material_index[m])
+            surfaces.append(f"{name}.{group}")
+        slices.append((start, start + len(local)))
+        start += len(local)
+
+    local_tris = np.concatenate([t[0] for t in tris])
+    world_tris = np.concatenate([t[1] for t in tris])
+    if not np.all(np.isfinite(world_tris)):
+        raise ConfigError("objects", "a transform makes vertices non-finite")
+    r = cfg["render"]
+    layout = geometry.texture_layout(world_tris, r["texel_density"], r["max_texture_resolution"])
+    extent = float(np.linalg.norm(np.ptp(world_tris.reshape(-1, 3), axis=0)))
+    extent = max(extent, float(np.max(np.abs(world_tris))), 1e-30)
+
+    data = {
+        "local_tris": local_tris.astype(dtype),
+        "local_normals": np.concatenate(normals).astype(dtype),
+        "tri_material": np.asarray(tri_material, np.int32),
+        "res_s": layout.res_s.astype(np.int32),
+        "res_t": layout.res_t.astype(np.int32),
+        "offset": layout.offset.astype(np.int32),
+        "texel_tri": layout.texel_tri.astype(np.int32),
+        "texel_st": np.stack([layout.texel_s, layout.texel_t], axis=-1).astype(dtype),
+        "cmf": observer.cmf_matrix(grid).astype(dtype),
+        "edges": grid.edges.astype(dtype),
+        "xyz_to_rgb": np.asarray(observer.XYZ_TO_LINEAR_SRGB, dtype),
+    }
+    structure = Structure(
+        grid=grid,
+        width=r["width"],
+        height=r["height"],
+        supersampling=r["supersampling"],
+        shadows=r["shadows"],
+        dtype=r["precision"],
+        chunk=r["chunk"],
+        ray_eps=1e-5 * extent if dtype == np.float64 else 1e-4 * extent,
+        light_names=tuple(cfg["lights"]),
+        light_kinds=tuple(light["type"] for light in cfg["lights"].values()),
+        material_names=tuple(cfg["materials"]),
+        material_has_ambient=tuple("ambient" in params["materials"][m] for m in cfg["materials"]),
+        material_has_specular=tuple("specular" in params["materials"][m] for m in cfg["materials"]),
+        object_names=tuple(cfg["objects"]),
+        object_slices=tuple(slices),
+        object_smooth=tuple(o["smooth"] for o in cfg["objects"].values()),
+        triangle_count=int(len(local_tris)),
+        texel_count=int(layout.count),
+        spectra=tuple(spectra),
+    )
+    params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), params)
+    data = {k: jnp.asarray(v) for k, v in data.items()}
+    scene = Scene(structure, data, params, cfg, base_dir, tuple(surfaces))
+    _check_reflectances(scene)
+    return scene
+
+
+def _check_reflectances(scene: Scene) -> None:
+    """Reflectances must lie in [0, 1]: a surface may not reflect more than it receives."""
+    for name in scene.structure.material_names:
+        for term in ("diffuse", "ambient", "specular"):
+            path = f"materials.{name}.{term}"
+            if path not in dict(scene.structure.spectra):
+                continue
+            values = np.asarray(
+                evaluate_spectrum(
+                    scene.structure.spectrum_spec(path),
+                    get_by_path(scene.params, path),
+                    scene.data["edges"],
+                )
+            )
+            if values.min() < 0 or values.max() > 1 + 1e-6:
+                raise ConfigError(
+                    path,
+                    "a reflectance must lie in [0, 1]",
+                    float(values.max() if values.max() > 1 else values.min()),
+                )
+
+
+def estimated_peak_bytes(structure: Structure) -> int:
+    """A rough upper estimate of peak memory of one render (for `info`)."""
+    item = np.dtype(structure.dtype).itemsize
+    n, lights = structure.grid.bins, structure.light_count
+    texels = structure.texel_count
+    pixels = structure.width * structure.height * structure.supersampling**2
+    rays = min(pixels, structure.chunk)
+    lightmap = texels * (3 + lights + 16) * item + min(texels, structure.chunk) * 24 * item
+    camera = pixels * 6 * item + rays * (40 + 8 * lights) * item
+    spectra = (len(structure.material_names) * 3 + lights + 1) * n * item
+    tris = structure.triangle_count * 30 * item
+    return int(lightmap + camera + spectra + tris + 64 * 2**20)
+
+
+def describe(scene: Scene) -> str:
+    """The scene's structure as text (what `spectralgrad info` prints)."""
+    s = scene.structure
+    g = s.grid
+    lines = [
+        f"triangles: {s.triangle_count} in {len(s.object_names)} objects "
+        f"({', '.join(s.object_names)})",
+        f"texels: {s.texel_count}",
+        f"wavelength bins: {g.bins} ({g.start:g}-{g.end:g} nm, {(g.end - g.start) / g.bins:g} nm"
+        " each)",
+        f"lights: {s.light_count}"
+        + (
+            " (" + ", ".join(f"{n}: {k}" for n, k in zip(s.light_names, s.light_kinds)) + ")"
+            if s.light_count
+            else ""
+        ),
+        f"materials: {len(s.material_names)} ({', '.join(s.material_names)})",
+        f"image: {s.width}x{s.height}, supersampling {s.supersampling}, {s.dtype}",
+        "passes:",
+    ]
+    for name, runs, why in s.passes():
+        lines.append(f"  {'run ' if runs else 'skip'}  {name}: {why}")
+    peak = estimated_peak_bytes(s)
+    lines.append(f"estimated peak memory: {peak / 2**20:.0f} MiB")
+    return "\n".join(lines)

@@ -1,0 +1,149 @@
+"""The command line end to end: outputs, --set, info, and clean failures."""
+
+import os
+import pathlib
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+
+SCENE = """
+[render]
+width = 24
+height = 16
+texel_density = 2.0
+[wavelengths]
+bins = 12
+[camera]
+position = [0.0, 6.0, 0.1]
+look_at = [0.0, 0.0, 0.0]
+[lights.lamp]
+position = [0.0, 3.0, 0.0]
+intensity = 20.0
+[materials.grey]
+diffuse = 0.5
+[objects.floor]
+type = "quad"
+scale = 10.0
+material = "grey"
+"""
+
+
+def run(*args, cwd):
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    return subprocess.run(
+        [sys.executable, "-m", "spectralgrad.cli", *map(str, args)],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
+
+
+@pytest.fixture()
+def scene_file(tmp_path):
+    path = tmp_path / "scene.toml"
+    path.write_text(SCENE)
+    return path
+
+
+def test_render_png_exr_npy_and_set(scene_file, tmp_path):
+    from PIL import Image
+
+    r = run("render", scene_file, "-o", tmp_path / "a.png", "--quiet", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    with Image.open(tmp_path / "a.png") as png:
+        assert png.size == (24, 16) and png.mode == "RGB"
+    r = run(
+        "render",
+        scene_file,
+        "-o",
+        tmp_path / "out" / "a.npy",
+        "--width",
+        "8",
+        "--height",
+        "6",
+        "--set",
+        "lights.lamp.intensity=40.0",
+        cwd=tmp_path,
+    )
+    assert r.returncode == 0, r.stderr
+    bright = np.load(tmp_path / "out" / "a.npy")
+    assert bright.shape == (6, 8, 3) and bright.dtype == np.float32
+    r = run(
+        "render",
+        scene_file,
+        "-o",
+        tmp_path / "b.npy",
+        "--width",
+        "8",
+        "--height",
+        "6",
+        cwd=tmp_path,
+    )
+    dim = np.load(tmp_path / "b.npy")
+    np.testing.assert_allclose(bright, 2 * dim, rtol=1e-5)
+    r = run("render", scene_file, "-o", tmp_path / "a.exr", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    import OpenEXR
+
+    with OpenEXR.File(str(tmp_path / "a.exr")) as f:
+        rgb = f.channels()["RGB"].pixels
+    assert rgb.shape == (16, 24, 3)
+    assert not any(p.name.startswith(".") for p in tmp_path.iterdir())
+
+
+def test_info_lists_structure_and_skipped_passes(scene_file, tmp_path):
+    r = run("info", scene_file, "--set", "render.shadows=false", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    for text in [
+        "triangles: 2",
+        "texels:",
+        "wavelength bins: 12",
+        "skip  shadow rays",
+        "skip  beam pass",
+        "skip  fluorescence",
+        "estimated peak memory",
+    ]:
+        assert text in r.stdout
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--set", "camera.fov=200"], "camera.fov: must be < 180 (got 200"),
+        (["--set", "lights.lamp.postion=[1,2,3]"], "did you mean 'position'"),
+        (["--set", "objects.floor.scale=-1"], "objects.floor.scale: must be > 0"),
+        (["--set", "nonsense"], "--set: expected KEY=VALUE"),
+    ],
+)
+def test_bad_input_exits_2_with_one_line(scene_file, tmp_path, args, message):
+    out = tmp_path / "x.png"
+    r = run("render", scene_file, "-o", out, *args, cwd=tmp_path)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], r.stderr
+    assert "Traceback" not in r.stderr
+    assert not out.exists()
+
+
+def test_unwritable_output_and_unknown_format(scene_file, tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    r = run("render", scene_file, "-o", blocker / "x.png", cwd=tmp_path)
+    assert r.returncode == 2 and "x.png" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = run("render", scene_file, "-o", tmp_path / "x.jpg", cwd=tmp_path)
+    assert r.returncode == 2 and "unknown output format" in r.stderr
+    r = run("render", tmp_path / "missing.toml", "-o", tmp_path / "x.png", cwd=tmp_path)
+    assert r.returncode == 2 and "missing.toml: no such config file" in r.stderr
+
+
+def test_shipped_configs_load():
+    import spectralgrad as sg
+
+    for path in sorted((REPO / "configs").glob("*.toml")):
+        sg.load_scene(path)

@@ -1,0 +1,254 @@
+"""The forward renderer against analytic optics: Lambert, inverse square, shadows,
+projection; and its contract: no recompiles, camera changes reuse the lightmap."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import spectralgrad as sg
+from spectralgrad import observer
+from spectralgrad import renderer as render_mod
+from spectralgrad.lightmap import texel_positions
+from spectralgrad.world import build_world
+
+from .helpers import central_difference, plane_scene
+
+
+def _texel_luminance(scene):
+    lm = sg.lightmap_pass(scene.structure, scene.data, scene.params)
+    world = build_world(scene.structure, scene.data, scene.params)
+    _, _, _, points = texel_positions(scene.data, world)
+    return np.asarray(lm.xyz[:, 1]), np.asarray(points)
+
+
+def _y_of_constant(scene, value=1.0):
+    """Y of a constant spectrum under the scene's observer."""
+    return float(np.asarray(scene.data["cmf"])[1].sum() * value)
+
+
+def test_lambert_and_inverse_square_on_a_plane():
+    scene = sg.load_scene(plane_scene(**{"render.shadows": False}))
+    y, points = _texel_luminance(scene)
+    light = np.array([1.0, 3.0, -0.5])
+    d = light - points
+    dist = np.linalg.norm(d, axis=1)
+    cos = d[:, 1] / dist  # floor normal is +y
+    expected = 0.5 * 10.0 * _y_of_constant(scene) * np.maximum(cos, 0) / dist**2
+    np.testing.assert_allclose(y, expected, rtol=1e-10, atol=1e-14)
+
+
+def test_directional_light_is_lambert_without_falloff():
+    cfg = plane_scene(**{"render.shadows": False})
+    cfg["lights"] = {
+        "sun": {
+            "type": "directional",
+            "direction": [1.0, -2.0, 0.0],
+            "spectrum": 1.0,
+            "intensity": 2.0,
+        }
+    }
+    scene = sg.load_scene(cfg)
+    y, _ = _texel_luminance(scene)
+    cos = 2 / np.sqrt(5)
+    np.testing.assert_allclose(y, 0.5 * 2.0 * _y_of_constant(scene) * cos, rtol=1e-10)
+
+
+def _segment_hits_box(p, q, lo, hi):
+    """Slab test: does the segment p->q pass through the axis-aligned box?"""
+    d = q - p
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1 = (lo - p) / d
+        t2 = (hi - p) / d
+    tmin = np.nanmax(np.minimum(t1, t2), axis=-1)
+    tmax = np.nanmin(np.maximum(t1, t2), axis=-1)
+    return (tmax >= np.maximum(tmin, 0)) & (tmin <= 1)
+
+
+def test_shadow_of_a_cube_matches_the_geometric_shadow():
+    cfg = plane_scene(**{"render.texel_density": 6.0})
+    cfg["lights"]["lamp"]["position"] = [0.3, 6.0, 0.2]
+    cfg["objects"]["box"] = {
+        "type": "cube",
+        "position": [1.0, 2.0, 0.5],
+        "scale": 1.5,
+        "material": "grey",
+    }
+    scene = sg.load_scene(cfg)
+    lm = sg.lightmap_pass(scene.structure, scene.data, scene.params)
+    world = build_world(scene.structure, scene.data, scene.params)
+    idx, s, t, points = texel_positions(scene.data, world)
+    on_floor = np.asarray(idx) < 2
+    points = np.asarray(points)[on_floor]
+    vis = np.asarray(lm.visibility[:, 0])[on_floor]
+    light = np.array([0.3, 6.0, 0.2])
+    lo, hi = np.array([0.25, 1.25, -0.25]), np.array([1.75, 2.75, 1.25])
+    shadowed = _segment_hits_box(points, np.broadcast_to(light, points.shape), lo, hi)
+    # Texels whose shadow ray grazes the box's silhouette are ambiguous.
+    margin = np.linalg.norm(points - light, axis=1) * 1e-3
+    near = _segment_hits_box(
+        points, np.broadcast_to(light, points.shape), lo - margin[:, None], hi + margin[:, None]
+    ) != _segment_hits_box(
+        points, np.broadcast_to(light, points.shape), lo + margin[:, None], hi - margin[:, None]
+    )
+    assert shadowed.sum() > 100  # the shadow is really there
+    np.testing.assert_array_equal(vis[~near], np.where(shadowed[~near], 0.0, 1.0))
+
+
+def _bright_spot_centroid(image):
+    y = np.asarray(image).sum(axis=-1)
+    mask = y > 0.5 * y.max()
+    rows, cols = np.nonzero(mask)
+    w = y[rows, cols]
+    return np.array([np.sum(cols * w) / w.sum() + 0.5, np.sum(rows * w) / w.sum() + 0.5])
+
+
+@pytest.mark.parametrize("point", [(0.0, 0.0, -6.0), (1.5, -1.0, -5.0), (-2.0, 1.2, -7.0)])
+def test_projection_of_known_points(point):
+    """A small lit cube at a known point lands on the pinhole-projected pixel."""
+    w = h = 121
+    fov = 70.0
+    cfg = {
+        "render": {
+            "width": w,
+            "height": h,
+            "supersampling": 3,
+            "texel_density": 40.0,
+            "shadows": False,
+        },
+        "wavelengths": {"bins": 8},
+        "camera": {"position": [0.0, 0.0, 0.0], "look_at": [0.0, 0.0, -1.0], "fov": fov},
+        "ambient": {"spectrum": 1.0, "intensity": 1.0},
+        "materials": {"white": {"diffuse": 1.0}},
+        "objects": {
+            "dot": {"type": "cube", "position": list(point), "scale": 0.15, "material": "white"}
+        },
+    }
+    image = sg.render(sg.load_scene(cfg))
+    x, y, z = point
+    f = 1 / np.tan(np.radians(fov) / 2)
+    expected = np.array([(1 + f * x / -z) * w / 2, (1 - f * y / -z) * h / 2])
+    np.testing.assert_allclose(_bright_spot_centroid(image), expected, atol=0.3)
+
+
+def test_every_pixel_shows_the_analytic_irradiance_of_its_floor_point():
+    """Camera rays, nearest hit and bilinear lookup reproduce Lambert per pixel."""
+    scene = sg.load_scene(plane_scene(**{"render.texel_density": 16.0, "render.shadows": False}))
+    image = np.asarray(sg.render(scene))
+    y = np.asarray(observer.linear_srgb_to_xyz(image))[..., 1]
+    # Camera at (0, 8, 0) looking down, up = -z: image x is world +x, image up is world -z.
+    n = 32
+    half = np.tan(np.radians(30.0))
+    c = ((np.arange(n) + 0.5) / n * 2 - 1) * half
+    px, py = np.meshgrid(c, -c)
+    points = np.stack([8 * px, np.zeros_like(px), -8 * py], axis=-1)
+    d = np.array([1.0, 3.0, -0.5]) - points
+    dist = np.linalg.norm(d, axis=-1)
+    expected = 0.5 * 10.0 * _y_of_constant(scene) * (d[..., 1] / dist) / dist**2
+    np.testing.assert_allclose(y, expected, rtol=2e-3)
+
+
+def test_changing_a_parameter_value_does_not_recompile():
+    scene = sg.load_scene(plane_scene(**{"render.precision": "float32"}))
+    sg.render(scene).block_until_ready()
+    sizes = (render_mod._lightmap_jit._cache_size(), render_mod._camera_jit._cache_size())
+    for value in ([2.0, 4.0, 1.0], [-1.0, 2.0, 0.0]):
+        p = sg.replace(scene.params, "lights.lamp.position", value)
+        p = sg.replace(p, "camera.fov", 50.0)
+        p = sg.replace(p, "materials.grey.diffuse.value", 0.3)
+        out = sg.render(scene, p)
+        assert out.dtype == jnp.float32
+    assert (render_mod._lightmap_jit._cache_size(), render_mod._camera_jit._cache_size()) == sizes
+
+
+def test_camera_change_reuses_the_lightmap_and_matches_a_full_render():
+    scene = sg.load_scene(plane_scene())
+    sg.render(scene)
+    lightmap = scene._cache["lightmap"]
+    moved = sg.replace(scene.params, "camera.position", [0.5, 7.0, 0.3])
+    image = sg.render(scene, moved)
+    assert scene._cache["lightmap"] is lightmap
+    full = render_mod.render_uncached(scene, moved)
+    np.testing.assert_allclose(np.asarray(image), np.asarray(full), rtol=1e-12, atol=1e-15)
+    # A lighting change recomputes it.
+    sg.render(scene, sg.replace(moved, "lights.lamp.intensity", 3.0))
+    assert scene._cache["lightmap"] is not lightmap
+
+
+def test_replace_does_not_mutate():
+    scene = sg.load_scene(plane_scene())
+    before = np.asarray(scene.params["lights"]["lamp"]["position"]).copy()
+    new = sg.replace(scene.params, "lights.lamp.position", [0.0, 1.0, 2.0])
+    np.testing.assert_array_equal(np.asarray(scene.params["lights"]["lamp"]["position"]), before)
+    np.testing.assert_array_equal(np.asarray(new["lights"]["lamp"]["position"]), [0, 1, 2])
+    assert new["materials"] is scene.params["materials"]
+    with pytest.raises(sg.ConfigError, match="lights.lamp.postion.*did you mean 'position'"):
+        sg.replace(scene.params, "lights.lamp.postion", [0.0, 1.0, 2.0])
+    with pytest.raises(sg.ConfigError, match=r"expected shape \(3,\)"):
+        sg.replace(scene.params, "lights.lamp.position", [0.0, 1.0])
+
+
+def test_jit_equals_eager():
+    scene = sg.load_scene(plane_scene())
+    eager = render_mod.render_image(scene.structure, scene.data, scene.params)
+    np.testing.assert_allclose(
+        np.asarray(sg.render(scene)), np.asarray(eager), rtol=1e-12, atol=1e-15
+    )
+
+
+def _loss_fn(scene):
+    target = jnp.linspace(0.0, 1.0, 3)
+
+    def loss(params):
+        img = sg.render(scene, params)
+        return jnp.mean((img * target) ** 2)
+
+    return loss
+
+
+@pytest.mark.parametrize(
+    "path, h",
+    [
+        ("lights.lamp.position", 1e-5),
+        ("lights.lamp.intensity", 1e-5),
+        ("materials.grey.diffuse.value", 1e-6),
+        ("camera.position", 1e-6),
+        ("camera.fov", 1e-5),
+        ("camera.exposure", 1e-6),
+        ("ambient.intensity", 1e-6),
+    ],
+)
+def test_gradients_match_float64_central_differences(path, h):
+    cfg = plane_scene(
+        **{
+            "render.shadows": False,
+            "ambient.intensity": 0.2,
+            "render.width": 16,
+            "render.height": 16,
+        }
+    )
+    scene = sg.load_scene(cfg)
+    loss = _loss_fn(scene)
+    x0 = sg.get_by_path(scene.params, path)
+    grad = jax.grad(loss)(scene.params)
+    g = np.asarray(sg.get_by_path(grad, path))
+    fd = central_difference(lambda x: loss(sg.replace(scene.params, path, x)), x0, h)
+    np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-9 * np.abs(fd).max())
+    assert np.any(fd != 0)
+
+
+def test_specular_follows_phong():
+    """A mirror-like highlight sits where the reflected light ray reaches the eye."""
+    cfg = plane_scene(**{"render.shadows": False, "render.width": 64, "render.height": 64})
+    cfg["materials"]["grey"] = {"diffuse": 0.0, "specular": 1.0, "shininess": 200.0}
+    cfg["lights"]["lamp"]["position"] = [2.0, 4.0, 0.0]
+    cfg["camera"] = {
+        "position": [-2.0, 4.0, 0.0],
+        "look_at": [0.0, 0.0, 0.0],
+        "up": [0.0, 1.0, 0.0],
+        "fov": 60.0,
+    }
+    image = np.asarray(sg.render(sg.load_scene(cfg)))
+    # Reflection of the light in the floor is seen towards the origin: the image centre.
+    centroid = _bright_spot_centroid(image)
+    np.testing.assert_allclose(centroid, [32.0, 32.0], atol=1.0)
