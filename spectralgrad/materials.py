@@ -80,17 +80,23 @@ class Folded(NamedTuple):
     - `diffuse`: (M, L, 3) `C @ (Kd * I_l)`.
     - `specular`: (M, L, 3) `C @ (Ks * I_l)`.
     - `shininess`: (M,) Phong exponents.
+    - `response`: (M, 3, N) each material's diffuse response folded with the
+      observer, `C @ diag(Kd)`: the XYZ a texel reflects per unit of incident
+      power in each bin. Light that does not come from a Phong light (a
+      splatted beam) goes through it.
     """
 
     ambient: jax.Array
     diffuse: jax.Array
     specular: jax.Array
     shininess: jax.Array
+    response: jax.Array
 
 
 def fold(cmf, spectra: Spectra) -> Folded:
     """Fold materials and lights into the observer's (3, N) matrix."""
+    response = cmf[None] * spectra.kd[:, None, :]
     ambient = jnp.einsum("cn,mn,n->mc", cmf, spectra.ka, spectra.ambient_light)
-    diffuse = jnp.einsum("cn,mn,ln->mlc", cmf, spectra.kd, spectra.lights)
+    diffuse = jnp.einsum("mcn,ln->mlc", response, spectra.lights)
     specular = jnp.einsum("cn,mn,ln->mlc", cmf, spectra.ks, spectra.lights)
-    return Folded(ambient, diffuse, specular, spectra.shininess)
+    return Folded(ambient, diffuse, specular, spectra.shininess, response)
