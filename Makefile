@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint setup clean
+.PHONY: demo test lint setup clean reference bench
 
 setup: $(STAMP)
 
@@ -26,3 +26,9 @@ lint: $(STAMP)
 
 clean:
 	rm -rf $(VENV) out experiments/out
+
+reference: $(STAMP)
+	$(BIN)/python -c "from spectralgrad.schema import update_readme; update_readme('README.md')"
+
+bench: $(STAMP)
+	$(BIN)/python experiments/bench_render.py configs/room.toml

@@ -145,3 +145,12 @@ def test_set_values_parse_as_toml(text, key, value):
 def test_bad_assignments(text):
     with pytest.raises(sg.ConfigError):
         parse_assignment(text)
+
+
+def test_readme_config_reference_is_current():
+    import pathlib
+
+    from spectralgrad import schema
+
+    readme = pathlib.Path(__file__).resolve().parents[1] / "README.md"
+    assert schema.readme_block(readme) == schema.reference().strip(), "run `make reference`"

@@ -252,3 +252,50 @@ def test_specular_follows_phong():
     # Reflection of the light in the floor is seen towards the origin: the image centre.
     centroid = _bright_spot_centroid(image)
     np.testing.assert_allclose(centroid, [32.0, 32.0], atol=1.0)
+
+
+def test_smooth_shading_approaches_the_analytic_sphere(tmp_path):
+    """Interpolated vertex normals on a mesh sphere shade like the true sphere."""
+    import trimesh
+
+    trimesh.creation.icosphere(subdivisions=3, radius=1.0).export(tmp_path / "sphere.ply")
+    errors = {}
+    for smooth in (False, True):
+        cfg = {
+            "wavelengths": {"bins": 8},
+            "render": {
+                "width": 8,
+                "height": 8,
+                "texel_density": 20.0,
+                "shadows": False,
+                "precision": "float64",
+            },
+            "camera": {"position": [0.0, 0.0, 5.0]},
+            "lights": {
+                "sun": {
+                    "type": "directional",
+                    "direction": [-1.0, -1.0, -1.0],
+                    "spectrum": 1.0,
+                    "intensity": 1.0,
+                }
+            },
+            "materials": {"m": {"diffuse": 1.0}},
+            "objects": {
+                "ball": {
+                    "type": "mesh",
+                    "file": str(tmp_path / "sphere.ply"),
+                    "material": "m",
+                    "smooth": smooth,
+                }
+            },
+        }
+        scene = sg.load_scene(cfg)
+        y, points = _texel_luminance(scene)
+        idx = np.asarray(scene.data["texel_tri"])
+        st = np.asarray(scene.data["texel_st"])
+        inside = st.sum(axis=1) <= 1  # texels within their triangle
+        true_n = points / np.linalg.norm(points, axis=1, keepdims=True)
+        expected = _y_of_constant(scene) * np.maximum(true_n @ (np.ones(3) / np.sqrt(3)), 0)
+        errors[smooth] = np.abs(y - expected)[inside & (idx >= 0)].mean()
+    assert errors[True] < 0.005 * _y_of_constant(scene)
+    assert errors[True] < errors[False] / 3, errors
