@@ -17,10 +17,12 @@ its gradient is ever NaN.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 __all__ = ["Hit", "intersect", "nearest_hit", "occluded", "chunked_map"]
 
@@ -119,36 +121,73 @@ def _scan_triangles(origin, direction, tri, step_fn, init):
         v = (d[0] * qx + d[1] * qy + d[2] * qz) * inv
         t = (e2i[0] * qx + e2i[1] * qy + e2i[2] * qz) * inv
         inside = (u >= -tol) & (v >= -tol) & (u + v <= 1 + tol)
-        return step_fn(carry, i, t, inside), None
+        return step_fn(carry, i, t, u, v, inside), None
 
     idx = jnp.arange(tri.shape[0], dtype=jnp.int32)
     out, _ = jax.lax.scan(step, init, (idx, a, e1, e2))
     return out
 
 
-def _nearest_index(origin, direction, tri, tmin, skip):
-    """Index of the nearest triangle for each ray, without gradient."""
+def _nearest_impl(origin, direction, tri, skip, tmin):
+    """Nearest hit by a scan that carries (t, u, v, index): the forward pass."""
     inf = jnp.asarray(jnp.inf, origin.dtype)
     n = origin.shape[0]
 
-    def step(carry, i, t, inside):
-        best_t, best_i = carry
+    def step(carry, i, t, u, v, inside):
+        best_t, best_u, best_v, best_i = carry
         hit = inside & (t > tmin) & (t < best_t) & (skip != i)
-        return jnp.where(hit, t, best_t), jnp.where(hit, i, best_i)
+        return (
+            jnp.where(hit, t, best_t),
+            jnp.where(hit, u, best_u),
+            jnp.where(hit, v, best_v),
+            jnp.where(hit, i, best_i),
+        )
 
-    init = (jnp.full((n,), inf), jnp.full((n,), -1, jnp.int32))
-    return _scan_triangles(origin, direction, tri, step, init)[1]
+    zero = jnp.zeros((n,), origin.dtype)
+    init = (jnp.full((n,), inf), zero, zero, jnp.full((n,), -1, jnp.int32))
+    t, u, v, index = _scan_triangles(origin, direction, tri, step, init)
+    valid = index >= 0
+    return index, jnp.where(valid, t, 0), jnp.where(valid, u, 0), jnp.where(valid, v, 0)
 
 
-def nearest_hit(origin, direction, tri, tmin, skip=None) -> Hit:
+@functools.partial(jax.custom_jvp, nondiff_argnums=(4,))
+def _nearest(origin, direction, tri, skip, tmin):
+    return _nearest_impl(origin, direction, tri, skip, tmin)
+
+
+@_nearest.defjvp
+def _nearest_jvp(tmin, primals, tangents):
+    # Which triangle is hit is piecewise constant: differentiate only through the
+    # chosen triangle's intersection (a gather), at the primal's choice.
+    origin, direction, tri, skip = primals
+    d_origin, d_direction, d_tri, _ = tangents
+    index, t, u, v = _nearest_impl(origin, direction, tri, skip, tmin)
+    valid = index >= 0
+    safe = jnp.where(valid, index, 0)
+
+    def chosen(o, d, tr):
+        a = tr[safe, 0]
+        t, u, v, _ = intersect(o, d, a, tr[safe, 1] - a, tr[safe, 2] - a)
+        return tuple(jnp.where(valid, x, 0) for x in (t, u, v))
+
+    _, (dt, du, dv) = jax.jvp(chosen, (origin, direction, tri), (d_origin, d_direction, d_tri))
+    d_index = np.zeros(index.shape, dtype=jax.dtypes.float0)
+    return (index, t, u, v), (d_index, dt, du, dv)
+
+
+def nearest_hit(origin, direction, tri, tmin: float, skip=None) -> Hit:
     """The nearest triangle hit by each ray with `t > tmin`.
+
+    The forward pass is one scan over triangles; derivatives (a custom JVP, so
+    forward and reverse mode both work) flow through the chosen triangle's
+    intersection only, which is exact wherever the choice does not change.
 
     **Arguments:**
 
     - `origin`, `direction`: (R, 3) rays (directions need not be unit; `t` is in
       units of `direction`).
     - `tri`: (T, 3, 3) triangle vertices.
-    - `tmin`: rays ignore hits closer than this (self-intersection guard).
+    - `tmin`: a Python float; rays ignore hits closer than this (self-intersection guard).
     - `skip`: optional (R,) triangle index each ray ignores (its own surface).
 
     **Returns:**
@@ -157,18 +196,8 @@ def nearest_hit(origin, direction, tri, tmin, skip=None) -> Hit:
     """
     if skip is None:
         skip = jnp.full(origin.shape[:1], -1, jnp.int32)
-    index = _nearest_index(*jax.lax.stop_gradient((origin, direction, tri)), tmin, skip)
-    valid = index >= 0
-    safe = jnp.where(valid, index, 0)
-    a, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
-    t, u, v, _ = intersect(origin, direction, a[safe], e1[safe], e2[safe])
-    zero = jnp.zeros_like(t)
-    return Hit(
-        index=index,
-        t=jnp.where(valid, t, zero),
-        u=jnp.where(valid, u, zero),
-        v=jnp.where(valid, v, zero),
-    )
+    index, t, u, v = _nearest(origin, direction, tri, skip, float(tmin))
+    return Hit(index=index, t=t, u=u, v=v)
 
 
 def occluded(origin, direction, tmax, tri, tmin, skip=None) -> jax.Array:
@@ -190,7 +219,7 @@ def occluded(origin, direction, tmax, tri, tmin, skip=None) -> jax.Array:
     if skip is None:
         skip = jnp.full(origin.shape[:1], -1, jnp.int32)
 
-    def step(blocked, i, t, inside):
+    def step(blocked, i, t, u, v, inside):
         return blocked | (inside & (t > tmin) & (t < tmax) & (skip != i))
 
     return _scan_triangles(origin, direction, tri, step, jnp.zeros(origin.shape[:1], bool))
