@@ -16,7 +16,7 @@ from . import geometry, raycast
 from .lightmap import Lightmap, light_directions
 from .world import World, shading_normal
 
-__all__ = ["camera_basis", "generate_rays", "project", "shade", "camera_pass"]
+__all__ = ["camera_basis", "generate_rays", "assemble_image", "project", "shade", "camera_pass"]
 
 
 def _normalise(v):
@@ -33,33 +33,53 @@ def camera_basis(cam):
     return forward, right, up
 
 
+TILE = (16, 32)  # sub-pixel rows x columns of one tile: one packet of neighbouring rays
+
+
+def _tile_grid(width: int, height: int, supersampling: int):
+    """Sub-pixel grid padded to whole tiles: (rows, cols, tile rows, tile cols)."""
+    th, tw = TILE
+    rows, cols = height * supersampling, width * supersampling
+    return -(-rows // th), -(-cols // tw), th, tw
+
+
 def generate_rays(width: int, height: int, supersampling: int, cam):
-    """Primary rays through a regular sub-pixel grid.
+    """Primary rays through a regular sub-pixel grid, in tile order.
+
+    Rays are ordered tile by tile (`TILE` sub-pixels each, row-major inside a
+    tile), so consecutive rays are neighbours in the image: packets of them
+    form narrow cones, which is what cluster culling (`accel`) needs. The grid
+    is padded to whole tiles; `assemble_image` undoes the order and the padding.
 
     **Returns:**
 
-    `(origins, directions)`, each (H * W * ss^2, 3), pixel-major (row by row,
-    then the ss x ss sub-pixels of one pixel), unit directions.
+    `(origins, directions)`, each (tiles * tile size, 3), unit directions.
     """
     ss = supersampling
+    n_ty, n_tx, th, tw = _tile_grid(width, height, ss)
     forward, right, up = camera_basis(cam)
     dtype = forward.dtype
     half = jnp.tan(jnp.deg2rad(cam["fov"]) / 2)
     aspect = width / height
-    sub = (jnp.arange(ss, dtype=dtype) + 0.5) / ss
-    px = (jnp.arange(width, dtype=dtype)[:, None] + sub[None, :]).reshape(-1)  # (W*ss,)
-    py = (jnp.arange(height, dtype=dtype)[:, None] + sub[None, :]).reshape(-1)  # (H*ss,)
+    sub_y = jnp.arange(n_ty * th, dtype=dtype).reshape(n_ty, 1, th, 1)
+    sub_x = jnp.arange(n_tx * tw, dtype=dtype).reshape(1, n_tx, 1, tw)
+    py = jnp.broadcast_to((sub_y + 0.5) / ss, (n_ty, n_tx, th, tw)).reshape(-1)
+    px = jnp.broadcast_to((sub_x + 0.5) / ss, (n_ty, n_tx, th, tw)).reshape(-1)
     x = (2 * px / width - 1) * half * aspect
     y = (1 - 2 * py / height) * half
-    # (H, ss, W, ss) -> (H, W, ss, ss)
-    xx = jnp.broadcast_to(x.reshape(1, 1, width, ss), (height, ss, width, ss))
-    yy = jnp.broadcast_to(y.reshape(height, ss, 1, 1), (height, ss, width, ss))
-    xx = xx.transpose(0, 2, 1, 3).reshape(-1)
-    yy = yy.transpose(0, 2, 1, 3).reshape(-1)
-    d = forward + xx[:, None] * right + yy[:, None] * up
-    d = _normalise(d)
+    d = _normalise(forward + x[:, None] * right + y[:, None] * up)
     o = jnp.broadcast_to(cam["position"], d.shape)
     return o, d
+
+
+def assemble_image(values, width: int, height: int, supersampling: int):
+    """Per-ray values in tile order -> (H, W, C), box filtered over sub-pixels."""
+    ss = supersampling
+    n_ty, n_tx, th, tw = _tile_grid(width, height, ss)
+    c = values.shape[-1]
+    grid = values.reshape(n_ty, n_tx, th, tw, c).transpose(0, 2, 1, 3, 4)
+    grid = grid.reshape(n_ty * th, n_tx * tw, c)[: height * ss, : width * ss]
+    return grid.reshape(height, ss, width, ss, c).mean(axis=(1, 3))
 
 
 def project(points, width: int, height: int, cam):
@@ -75,7 +95,9 @@ def project(points, width: int, height: int, cam):
 
 def shade(structure, data, params, world: World, lightmap: Lightmap, folded, origins, dirs):
     """XYZ seen along each ray: lit texture plus specular (pure, jit-safe)."""
-    hit = raycast.nearest_hit(origins, dirs, world.tri, structure.ray_eps)
+    hit = raycast.nearest_hit(
+        origins, dirs, world.tri, structure.ray_eps, clusters=data.get("clusters")
+    )
     idx = jnp.where(hit.valid, hit.index, 0)
     ti, tw = geometry.texel_coordinates(
         (data["res_s"], data["res_t"], data["offset"]), idx, hit.u, hit.v
@@ -110,6 +132,6 @@ def camera_pass(structure, data, params, world: World, lightmap: Lightmap, folde
         return shade(structure, data, params, world, lightmap, folded, o, d)
 
     xyz = raycast.chunked_map(chunk, (origins, dirs), structure.chunk)
-    xyz = xyz.reshape(h, w, ss * ss, 3).mean(axis=2)
+    xyz = assemble_image(xyz, w, h, ss)
     rgb = jnp.einsum("ij,hwj->hwi", data["xyz_to_rgb"], xyz)
     return rgb * cam["exposure"]

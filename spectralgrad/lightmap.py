@@ -71,7 +71,7 @@ def light_directions(structure, params, points):
     return jnp.stack(dirs, -2), jnp.stack(dist, -1), jnp.stack(fall, -1)
 
 
-def light_factors(structure, params, world: World, tri_index, points, normals):
+def light_factors(structure, params, world: World, tri_index, points, normals, clusters=None):
     """Per-light diffuse factor `max(0, N.L) * falloff * visibility` and visibility.
 
     **Arguments:**
@@ -94,7 +94,13 @@ def light_factors(structure, params, world: World, tri_index, points, normals):
         for l in range(structure.light_count):
             origin = points + gn * (side[:, l, None] * eps)
             blocked = raycast.occluded(
-                origin, dirs[:, l], dist[:, l] - 2 * eps, world.tri, eps, skip=tri_index
+                origin,
+                dirs[:, l],
+                dist[:, l] - 2 * eps,
+                world.tri,
+                eps,
+                skip=tri_index,
+                clusters=clusters,
             )
             vis.append(jnp.where(blocked, 0.0, 1.0).astype(points.dtype))
         visibility = jnp.stack(vis, -1)
@@ -125,7 +131,7 @@ def compute_lightmap(structure, data, params, world: World, folded) -> Lightmap:
         xyz = folded.ambient[m]
         if n_lights == 0:
             return xyz, jnp.zeros((p.shape[0], 0), p.dtype)
-        factor, vis = light_factors(structure, params, world, i, p, nrm)
+        factor, vis = light_factors(structure, params, world, i, p, nrm, data.get("clusters"))
         xyz = xyz + jnp.einsum("rl,rlc->rc", factor, folded.diffuse[m])
         return xyz, vis
 

@@ -24,6 +24,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import accel
+
 __all__ = ["Hit", "intersect", "nearest_hit", "occluded", "chunked_map"]
 
 
@@ -91,7 +93,7 @@ def intersect(origin, direction, a, e1, e2):
     return t, u, v, ok
 
 
-def _scan_triangles(origin, direction, tri, step_fn, init):
+def _scan_triangles(origin, direction, tri, step_fn, init, idx=None):
     """Scan over triangles with rays in structure-of-arrays form (no gradient).
 
     XLA:CPU vectorises per-component (R,) arrays far better than (R, 3) ones
@@ -123,16 +125,13 @@ def _scan_triangles(origin, direction, tri, step_fn, init):
         inside = (u >= -tol) & (v >= -tol) & (u + v <= 1 + tol)
         return step_fn(carry, i, t, u, v, inside), None
 
-    idx = jnp.arange(tri.shape[0], dtype=jnp.int32)
+    if idx is None:
+        idx = jnp.arange(tri.shape[0], dtype=jnp.int32)
     out, _ = jax.lax.scan(step, init, (idx, a, e1, e2))
     return out
 
 
-def _nearest_impl(origin, direction, tri, skip, tmin):
-    """Nearest hit by a scan that carries (t, u, v, index): the forward pass."""
-    inf = jnp.asarray(jnp.inf, origin.dtype)
-    n = origin.shape[0]
-
+def _nearest_step(skip, tmin):
     def step(carry, i, t, u, v, inside):
         best_t, best_u, best_v, best_i = carry
         hit = inside & (t > tmin) & (t < best_t) & (skip != i)
@@ -143,25 +142,55 @@ def _nearest_impl(origin, direction, tri, skip, tmin):
             jnp.where(hit, i, best_i),
         )
 
-    zero = jnp.zeros((n,), origin.dtype)
-    init = (jnp.full((n,), inf), zero, zero, jnp.full((n,), -1, jnp.int32))
-    t, u, v, index = _scan_triangles(origin, direction, tri, step, init)
+    return step
+
+
+def _nearest_init(n, dtype):
+    zero = jnp.zeros((n,), dtype)
+    return (jnp.full((n,), jnp.inf, dtype), zero, zero, jnp.full((n,), -1, jnp.int32))
+
+
+def _nearest_impl(origin, direction, tri, skip, clusters, tmin):
+    """Nearest hit by a scan that carries (t, u, v, index): the forward pass."""
+    origin, direction, tri = jax.lax.stop_gradient((origin, direction, tri))
+    dtype = origin.dtype
+    if clusters is None:
+        init = _nearest_init(origin.shape[0], dtype)
+        t, u, v, index = _scan_triangles(origin, direction, tri, _nearest_step(skip, tmin), init)
+    else:
+
+        def kernel(o, d, extra, tri_c, ids, carry):
+            return _scan_triangles(o, d, tri_c, _nearest_step(extra[0], tmin), carry, idx=ids)
+
+        t, u, v, index = accel.search(
+            origin,
+            direction,
+            tri,
+            clusters,
+            kernel,
+            lambda n: _nearest_init(n, dtype),
+            best_t_of=lambda c: c[0],
+            done_of=lambda c: jnp.zeros((), bool),
+            tmin=tmin,
+            tmax=jnp.inf,
+            per_ray=(skip,),
+        )
     valid = index >= 0
     return index, jnp.where(valid, t, 0), jnp.where(valid, u, 0), jnp.where(valid, v, 0)
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(4,))
-def _nearest(origin, direction, tri, skip, tmin):
-    return _nearest_impl(origin, direction, tri, skip, tmin)
+@functools.partial(jax.custom_jvp, nondiff_argnums=(5,))
+def _nearest(origin, direction, tri, skip, clusters, tmin):
+    return _nearest_impl(origin, direction, tri, skip, clusters, tmin)
 
 
 @_nearest.defjvp
 def _nearest_jvp(tmin, primals, tangents):
     # Which triangle is hit is piecewise constant: differentiate only through the
     # chosen triangle's intersection (a gather), at the primal's choice.
-    origin, direction, tri, skip = primals
-    d_origin, d_direction, d_tri, _ = tangents
-    index, t, u, v = _nearest_impl(origin, direction, tri, skip, tmin)
+    origin, direction, tri, skip, clusters = primals
+    d_origin, d_direction, d_tri = tangents[:3]
+    index, t, u, v = _nearest_impl(origin, direction, tri, skip, clusters, tmin)
     valid = index >= 0
     safe = jnp.where(valid, index, 0)
 
@@ -175,12 +204,14 @@ def _nearest_jvp(tmin, primals, tangents):
     return (index, t, u, v), (d_index, dt, du, dv)
 
 
-def nearest_hit(origin, direction, tri, tmin: float, skip=None) -> Hit:
+def nearest_hit(origin, direction, tri, tmin: float, skip=None, clusters=None) -> Hit:
     """The nearest triangle hit by each ray with `t > tmin`.
 
-    The forward pass is one scan over triangles; derivatives (a custom JVP, so
-    forward and reverse mode both work) flow through the chosen triangle's
-    intersection only, which is exact wherever the choice does not change.
+    The forward pass is one scan over triangles (or, with `clusters`, over the
+    clusters each packet of rays can reach: see `accel`); derivatives (a custom
+    JVP, so forward and reverse mode both work) flow through the chosen
+    triangle's intersection only, which is exact wherever the choice does not
+    change.
 
     **Arguments:**
 
@@ -189,6 +220,7 @@ def nearest_hit(origin, direction, tri, tmin: float, skip=None) -> Hit:
     - `tri`: (T, 3, 3) triangle vertices.
     - `tmin`: a Python float; rays ignore hits closer than this (self-intersection guard).
     - `skip`: optional (R,) triangle index each ray ignores (its own surface).
+    - `clusters`: optional (C, K) cluster table from `accel.build_clusters`.
 
     **Returns:**
 
@@ -196,11 +228,11 @@ def nearest_hit(origin, direction, tri, tmin: float, skip=None) -> Hit:
     """
     if skip is None:
         skip = jnp.full(origin.shape[:1], -1, jnp.int32)
-    index, t, u, v = _nearest(origin, direction, tri, skip, float(tmin))
+    index, t, u, v = _nearest(origin, direction, tri, skip, clusters, float(tmin))
     return Hit(index=index, t=t, u=u, v=v)
 
 
-def occluded(origin, direction, tmax, tri, tmin, skip=None) -> jax.Array:
+def occluded(origin, direction, tmax, tri, tmin, skip=None, clusters=None) -> jax.Array:
     """Whether anything lies on each ray between `tmin` and `tmax` (no gradient).
 
     **Arguments:**
@@ -210,6 +242,7 @@ def occluded(origin, direction, tmax, tri, tmin, skip=None) -> jax.Array:
       directional light).
     - `tri`: (T, 3, 3) triangles; `tmin`: the self-intersection guard.
     - `skip`: optional (R,) triangle index each ray ignores.
+    - `clusters`: optional (C, K) cluster table (see `accel`).
 
     **Returns:**
 
@@ -219,10 +252,32 @@ def occluded(origin, direction, tmax, tri, tmin, skip=None) -> jax.Array:
     if skip is None:
         skip = jnp.full(origin.shape[:1], -1, jnp.int32)
 
-    def step(blocked, i, t, u, v, inside):
-        return blocked | (inside & (t > tmin) & (t < tmax) & (skip != i))
+    def step_for(skip, tmax):
+        def step(blocked, i, t, u, v, inside):
+            return blocked | (inside & (t > tmin) & (t < tmax) & (skip != i))
 
-    return _scan_triangles(origin, direction, tri, step, jnp.zeros(origin.shape[:1], bool))
+        return step
+
+    if clusters is None:
+        init = jnp.zeros(origin.shape[:1], bool)
+        return _scan_triangles(origin, direction, tri, step_for(skip, tmax), init)
+
+    def kernel(o, d, extra, tri_c, ids, carry):
+        return _scan_triangles(o, d, tri_c, step_for(*extra), carry, idx=ids)
+
+    return accel.search(
+        origin,
+        direction,
+        tri,
+        clusters,
+        kernel,
+        lambda n: jnp.zeros((n,), bool),
+        best_t_of=lambda c: jnp.where(c, -jnp.inf, jnp.inf),
+        done_of=jnp.all,
+        tmin=tmin,
+        tmax=tmax,
+        per_ray=(skip, tmax),
+    )
 
 
 def chunked_map(fn, args, chunk: int):

@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import geometry, observer, schema
+from . import accel, geometry, observer, schema
 from .errors import ConfigError, suggest
 from .spectrum import SpectrumSpec, WavelengthGrid, evaluate_spectrum, parse_spectrum
 
@@ -52,6 +52,7 @@ class Structure:
     shadows: bool
     dtype: str
     chunk: int
+    accelerate: bool
     ray_eps: float
     light_names: tuple[str, ...]
     light_kinds: tuple[str, ...]
@@ -406,6 +407,9 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
     extent = float(np.linalg.norm(np.ptp(world_tris.reshape(-1, 3), axis=0)))
     extent = max(extent, float(np.max(np.abs(world_tris))), 1e-30)
 
+    accelerate = r["acceleration"] == "clusters" or (
+        r["acceleration"] == "auto" and len(world_tris) >= accel.ACCELERATE_ABOVE
+    )
     data = {
         "local_tris": local_tris.astype(dtype),
         "local_normals": np.concatenate(normals).astype(dtype),
@@ -419,6 +423,8 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
         "edges": grid.edges.astype(dtype),
         "xyz_to_rgb": np.asarray(observer.XYZ_TO_LINEAR_SRGB, dtype),
     }
+    if accelerate:
+        data["clusters"] = accel.build_clusters(world_tris)
     structure = Structure(
         grid=grid,
         width=r["width"],
@@ -426,7 +432,8 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
         supersampling=r["supersampling"],
         shadows=r["shadows"],
         dtype=r["precision"],
-        chunk=r["chunk"],
+        chunk=-(-r["chunk"] // accel.PACKET_SIZE) * accel.PACKET_SIZE,
+        accelerate=accelerate,
         ray_eps=1e-5 * extent if dtype == np.float64 else 1e-4 * extent,
         light_names=tuple(cfg["lights"]),
         light_kinds=tuple(light["type"] for light in cfg["lights"].values()),
@@ -501,6 +508,12 @@ def describe(scene: Scene) -> str:
         ),
         f"materials: {len(s.material_names)} ({', '.join(s.material_names)})",
         f"image: {s.width}x{s.height}, supersampling {s.supersampling}, {s.dtype}",
+        "ray queries: "
+        + (
+            f"cluster culling ({accel.CLUSTER_SIZE} triangles per cluster)"
+            if s.accelerate
+            else "brute force"
+        ),
         "passes:",
     ]
     for name, runs, why in s.passes():

@@ -165,7 +165,19 @@ RENDER = {
         choices=("float32", "float64"),
     ),
     "chunk": Field(
-        "int", 65536, "rays traced at once (bounds peak memory)", "rays", low=256, high=1 << 24
+        "int",
+        65536,
+        "rays traced at once, rounded up to a multiple of 512 (bounds peak memory)",
+        "rays",
+        low=256,
+        high=1 << 24,
+    ),
+    "acceleration": Field(
+        "choice",
+        "auto",
+        "ray queries: brute force over all triangles, or cluster culling (auto: clusters from "
+        "ACCELERATE_ABOVE triangles, where it measured faster)",
+        choices=("auto", "clusters", "none"),
     ),
 }
 
