@@ -13,6 +13,7 @@ ACCELERATE_ABOVE` (what "auto" uses) should sit at that crossing point.
 from __future__ import annotations
 
 import argparse
+import functools
 import pathlib
 import statistics
 import tempfile
@@ -76,8 +77,12 @@ def main(argv=None):
                 st, data, params = scene.structure, scene.data, scene.params
                 lm = renderer._lightmap_jit(st, data, params)
                 result[mode] = (
-                    timed(lambda: renderer._lightmap_jit(st, data, params), args.repeats),
-                    timed(lambda: renderer._camera_jit(st, data, params, lm), args.repeats),
+                    timed(
+                        functools.partial(renderer._lightmap_jit, st, data, params), args.repeats
+                    ),
+                    timed(
+                        functools.partial(renderer._camera_jit, st, data, params, lm), args.repeats
+                    ),
                 )
                 images[mode] = np.asarray(renderer._camera_jit(st, data, params, lm))
             diff = float(np.abs(images["none"] - images["clusters"]).max())
