@@ -1,0 +1,213 @@
+"""Time against error: sweep the static knobs of a scene against a reference.
+
+    .venv/bin/python experiments/time_vs_error.py configs/room.toml
+    .venv/bin/python experiments/time_vs_error.py configs/room.toml --quick   # smoke run
+
+For each setting of the static knobs (wavelength bins, texel density,
+supersampling, image size, and beam rays / splat radius where the scene has
+beams) it renders the scene, measures its error against a high-quality
+reference of the same scene (mean and 95th-percentile ΔE2000, relative RMSE of
+linear sRGB) and its time (first call, and the warm median of several runs of
+the full render: lightmap + camera), marks the Pareto front, and writes
+`experiments/out/time_vs_error_<scene>.json` and `.png`. Lower-resolution
+renders are compared after box-upsampling to the reference size, which is what
+a viewer of the smaller image sees.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import pathlib
+import statistics
+import sys
+import time
+
+import jax
+import numpy as np
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+
+from plotting import loglog_plot  # noqa: E402
+
+OUT = pathlib.Path(__file__).resolve().parent / "out"
+
+
+def delta_e(image, reference) -> np.ndarray:
+    """ΔE2000 per pixel of two linear sRGB images, white = D65 at Y = 1."""
+    import colour
+
+    white = colour.CCS_ILLUMINANTS["CIE 1931 2 Degree Standard Observer"]["D65"]
+    srgb = colour.RGB_COLOURSPACES["sRGB"]
+    lab = [
+        colour.XYZ_to_Lab(
+            colour.RGB_to_XYZ(np.clip(x, 0, None), srgb, apply_cctf_decoding=False), white
+        )
+        for x in (image, reference)
+    ]
+    return colour.delta_E(lab[0], lab[1], method="CIE 2000")
+
+
+def upsample(image: np.ndarray, shape) -> np.ndarray:
+    fy, fx = shape[0] // image.shape[0], shape[1] // image.shape[1]
+    return np.repeat(np.repeat(image, fy, axis=0), fx, axis=1)
+
+
+def render_timed(config, overrides, repeats):
+    import spectralgrad as sg
+    from spectralgrad import renderer
+
+    scene = sg.load_scene(config, overrides)
+    fn = functools.partial(renderer.render_uncached, scene)
+    t = time.perf_counter()
+    image = jax.block_until_ready(fn())
+    first = time.perf_counter() - t
+    warm = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn())
+        warm.append(time.perf_counter() - t)
+    return np.asarray(image, np.float64), first, statistics.median(warm), scene
+
+
+def pareto(points: list[dict]) -> list[dict]:
+    """Settings no other setting beats in both warm time and mean ΔE2000."""
+    front = []
+    for p in points:
+        if not any(
+            q["warm_s"] <= p["warm_s"]
+            and q["de_mean"] <= p["de_mean"]
+            and (q["warm_s"], q["de_mean"]) != (p["warm_s"], p["de_mean"])
+            for q in points
+        ):
+            front.append(p)
+    return sorted(front, key=lambda p: p["warm_s"])
+
+
+def sweeps(scene, quick: bool) -> tuple[dict, list[dict]]:
+    """The reference settings and the list of settings to try, for a loaded scene."""
+    s = scene.structure
+    w, h = s.width, s.height
+    has_beams = getattr(s, "beam_count", 0) > 0
+    if quick:
+        ref = {
+            "render.width": 64,
+            "render.height": 48,
+            "wavelengths.bins": 84,
+            "render.texel_density": 16.0,
+            "render.supersampling": 3,
+        }
+        grid = [{"wavelengths.bins": 14}, {"render.texel_density": 4.0}]
+        base = {"render.width": 64, "render.height": 48}
+        return ref, [(g, {**base, **g}) for g in grid]
+    ref = {
+        "render.width": w,
+        "render.height": h,
+        "wavelengths.bins": 420,
+        "render.texel_density": 64.0,
+        "render.supersampling": 4,
+    }
+    default = {
+        "render.width": w,
+        "render.height": h,
+        "wavelengths.bins": s.grid.bins,
+        "render.texel_density": float(scene.config["render"]["texel_density"]),
+        "render.supersampling": s.supersampling,
+    }
+    grid = []
+    for bins in (10, 21, 42, 84):
+        grid.append({"wavelengths.bins": bins})
+    for density in (5.0, 10.0, 20.0, 40.0):
+        grid.append({"render.texel_density": density})
+    for ss in (1, 2, 3):
+        grid.append({"render.supersampling": ss})
+    grid.append({"render.width": w // 2, "render.height": h // 2})
+    for density, ss in ((10.0, 1), (20.0, 1), (40.0, 2), (40.0, 3)):
+        grid.append({"render.texel_density": density, "render.supersampling": ss})
+    if has_beams:
+        beams = scene.config.get("beams", {})
+        for name in beams:
+            for rays in (64, 256, 1024):
+                grid.append({f"beams.{name}.rays": rays})
+    return ref, [(g, {**default, **g}) for g in grid]
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("config", nargs="?", default="configs/room.toml")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--quick", action="store_true", help="tiny smoke run (seconds)")
+    p.add_argument("--out", type=pathlib.Path, default=OUT)
+    args = p.parse_args(argv)
+
+    import spectralgrad as sg
+
+    scene = sg.load_scene(args.config)
+    ref_settings, settings = sweeps(scene, args.quick)
+    reference, ref_first, ref_warm, _ = render_timed(args.config, list(ref_settings.items()), 1)
+    points = []
+    for varied, setting in settings:
+        image, first, warm, _ = render_timed(args.config, list(setting.items()), args.repeats)
+        image = upsample(image, reference.shape)
+        de = delta_e(image, reference)
+        rmse = float(np.sqrt(np.mean((image - reference) ** 2)) / np.sqrt(np.mean(reference**2)))
+        points.append(
+            {
+                "varied": varied,
+                "setting": setting,
+                "first_s": first,
+                "warm_s": warm,
+                "de_mean": float(de.mean()),
+                "de_p95": float(np.percentile(de, 95)),
+                "rel_rmse": rmse,
+            }
+        )
+    front = pareto(points)
+    for pt in points:
+        pt["pareto"] = pt in front
+
+    name = pathlib.Path(args.config).stem
+    args.out.mkdir(parents=True, exist_ok=True)
+    with open(args.out / f"time_vs_error_{name}.json", "w") as f:
+        json.dump(
+            {
+                "config": args.config,
+                "reference": ref_settings,
+                "reference_warm_s": ref_warm,
+                "points": points,
+            },
+            f,
+            indent=2,
+        )
+    keys = sorted({k for pt in points for k in pt["setting"]})
+    short = {k: k.split(".")[-1] for k in keys}
+    print(f"reference: {ref_settings} ({ref_warm:.2f} s)")
+    header = "  ".join(f"{short[k]:>13}" for k in keys)
+    print(
+        f"{header}  {'first s':>8} {'warm s':>8} {'ΔE mean':>8} {'ΔE p95':>8} "
+        f"{'rel RMSE':>9}  pareto"
+    )
+    for pt in points:
+        vals = "  ".join(f"{pt['setting'].get(k, ''):>13}" for k in keys)
+        print(
+            f"{vals}  {pt['first_s']:>8.3f} {pt['warm_s']:>8.3f} {pt['de_mean']:>8.3f} "
+            f"{pt['de_p95']:>8.3f} {pt['rel_rmse']:>9.4f}  {'*' if pt['pareto'] else ''}"
+        )
+    series: dict[str, list] = {}
+    for pt in points:
+        label = "+".join(short[k] for k in sorted(pt["varied"]))
+        series.setdefault(label, []).append((pt["warm_s"], pt["de_mean"]))
+    loglog_plot(
+        args.out / f"time_vs_error_{name}.png",
+        series,
+        "warm render time (s)",
+        "mean ΔE2000",
+        title=f"{name}: time against error",
+        highlight={"Pareto front": [(p["warm_s"], p["de_mean"]) for p in front]},
+    )
+    print(f"wrote {args.out / f'time_vs_error_{name}.json'} and .png")
+
+
+if __name__ == "__main__":
+    main()

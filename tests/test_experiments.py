@@ -1,0 +1,58 @@
+"""Smoke runs of the experiments (tiny sizes): they run, and print what they claim."""
+
+import importlib.util
+import json
+import pathlib
+
+import pytest
+
+EXPERIMENTS = pathlib.Path(__file__).resolve().parents[1] / "experiments"
+ROOM = str(EXPERIMENTS.parent / "configs" / "room.toml")
+
+
+def load(name):
+    spec = importlib.util.spec_from_file_location(name, EXPERIMENTS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.slow
+def test_time_vs_error_quick(tmp_path, capsys):
+    load("time_vs_error").main([ROOM, "--quick", "--repeats", "1", "--out", str(tmp_path)])
+    result = json.loads((tmp_path / "time_vs_error_room.json").read_text())
+    assert len(result["points"]) == 2
+    assert any(p["pareto"] for p in result["points"])
+    assert all(p["de_mean"] > 0 and p["warm_s"] > 0 for p in result["points"])
+    assert (tmp_path / "time_vs_error_room.png").stat().st_size > 1000
+    assert "Pareto" not in capsys.readouterr().err
+
+
+def test_bench_render_small(capsys):
+    load("bench_render").main(
+        [
+            ROOM,
+            "--width",
+            "32",
+            "--height",
+            "24",
+            "--repeats",
+            "1",
+            "--set",
+            "render.texel_density=4",
+            "--set",
+            "render.supersampling=1",
+        ]
+    )
+    out = capsys.readouterr().out
+    for key in ("compile_s", "first_render_s", "warm_camera_only_s", "peak_rss_mib"):
+        assert key in out
+
+
+@pytest.mark.slow
+def test_bench_accel_small(capsys):
+    load("bench_accel").main(
+        ["--width", "32", "--height", "24", "--repeats", "1", "--subdivisions", "1"]
+    )
+    out = capsys.readouterr().out
+    assert "0.00e+00" in out  # brute force and clusters give the same image
