@@ -6,13 +6,20 @@ nearest triangle is looked up in the lit textures (bilinear), and Phong's
 view-dependent specular term `Ks I (V.R)^n` is added per pixel, shadowed by the
 per-light visibility stored in the lightmap. Rays that hit nothing are black.
 The result is box filtered per pixel and converted to linear sRGB.
+
+Glass (a dielectric material) has no texture: a camera ray meeting it refracts
+at the grid's central wavelength and goes on, through at most
+`render.glass_bounces` dielectric surfaces, its throughput weighted by Fresnel's
+transmittance; at the first glass surface the Fresnel-reflected branch is
+followed too (one more nearest hit), so glass is seen transparent and with its
+outer reflection.
 """
 
 from __future__ import annotations
 
 import jax.numpy as jnp
 
-from . import geometry, raycast
+from . import dielectric, geometry, raycast
 from .lightmap import Lightmap, light_directions
 from .world import World, shading_normal
 
@@ -74,8 +81,15 @@ def project(points, width: int, height: int, cam):
 
 
 def shade(structure, data, params, world: World, lightmap: Lightmap, folded, origins, dirs):
-    """XYZ seen along each ray: lit texture plus specular (pure, jit-safe)."""
+    """XYZ seen along each ray: lit texture plus specular, through glass (pure, jit-safe)."""
+    if structure.optics.any_dielectric:
+        return _shade_through_glass(structure, data, params, world, lightmap, folded, origins, dirs)
     hit = raycast.nearest_hit(origins, dirs, world.tri, structure.ray_eps)
+    return _shade_hit(structure, data, params, world, lightmap, folded, origins, dirs, hit)
+
+
+def _shade_hit(structure, data, params, world, lightmap, folded, origins, dirs, hit):
+    """XYZ of the surface each ray hits (0 where it hits nothing)."""
     idx = jnp.where(hit.valid, hit.index, 0)
     ti, tw = geometry.texel_coordinates(
         (data["res_s"], data["res_t"], data["offset"]), idx, hit.u, hit.v
@@ -97,6 +111,47 @@ def shade(structure, data, params, world: World, lightmap: Lightmap, folded, ori
         vis = jnp.einsum("rk,rkl->rl", tw, lightmap.visibility[ti])
         xyz = xyz + jnp.einsum("rl,rlc->rc", spec * fall * vis, folded.specular[m])
     return jnp.where(hit.valid[:, None], xyz, 0)
+
+
+def _shade_through_glass(structure, data, params, world, lightmap, folded, origins, dirs):
+    """`shade` where the scene has dielectrics (see the module docstring)."""
+    o = structure.optics
+    edges = data["edges"]
+    central = 0.5 * (edges[:1] + edges[-1:])
+    n_central = dielectric.index_table(structure, params, central)[:, 0]  # (M,)
+    is_glass = jnp.asarray([m is not None for m in o.index_models])
+    fresnel = jnp.asarray(o.fresnel)
+    eps = structure.ray_eps
+    n = origins.shape[0]
+    throughput = jnp.ones((n,), origins.dtype)
+    alive = jnp.ones((n,), bool)
+    last = jnp.full((n,), -1, jnp.int32)
+    acc = jnp.zeros_like(origins)
+    for b in range(o.glass_bounces + 1):
+        hit = raycast.nearest_hit(origins, dirs, world.tri, eps, skip=last)
+        idx = jnp.where(hit.valid, hit.index, 0)
+        m = data["tri_material"][idx]
+        glass = is_glass[m] & hit.valid
+        seen = _shade_hit(structure, data, params, world, lightmap, folded, origins, dirs, hit)
+        acc = acc + jnp.where(alive & ~glass, throughput, 0)[:, None] * seen
+        if b == o.glass_bounces:
+            break
+        act = dielectric.interact(dirs, world.normal[idx], n_central[m], fresnel[m])
+        points = origins + hit.t[:, None] * dirs
+        if b == 0:  # the outer reflection
+            rhit = raycast.nearest_hit(points, act.reflected, world.tri, eps, skip=hit.index)
+            rm = data["tri_material"][jnp.where(rhit.valid, rhit.index, 0)]
+            rseen = _shade_hit(
+                structure, data, params, world, lightmap, folded, points, act.reflected, rhit
+            )
+            weight = jnp.where(alive & glass & ~act.tir & ~is_glass[rm], act.reflectance, 0)
+            acc = acc + (throughput * weight)[:, None] * rseen
+        throughput = throughput * jnp.where(glass, act.transmittance, 1)
+        alive = alive & glass
+        origins = points
+        dirs = jnp.where(glass[:, None], act.direction, dirs)
+        last = hit.index
+    return acc
 
 
 def camera_pass(structure, data, params, world: World, lightmap: Lightmap, folded):

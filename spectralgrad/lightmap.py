@@ -71,13 +71,14 @@ def light_directions(structure, params, points):
     return jnp.stack(dirs, -2), jnp.stack(dist, -1), jnp.stack(fall, -1)
 
 
-def light_factors(structure, params, world: World, tri_index, points, normals):
+def light_factors(structure, params, world: World, tri_index, points, normals, tri_material=None):
     """Per-light diffuse factor `max(0, N.L) * falloff * visibility` and visibility.
 
     **Arguments:**
 
     - `tri_index`: (R,) the triangle each point lies on (its own shadow rays skip it).
     - `points`, `normals`: (R, 3) positions and shading normals.
+    - `tri_material`: (T,) material per triangle; needed when the scene has glass.
 
     **Returns:**
 
@@ -87,6 +88,11 @@ def light_factors(structure, params, world: World, tri_index, points, normals):
     cos = jnp.maximum(jnp.einsum("rc,rlc->rl", normals, dirs), 0)
     if structure.shadows:
         eps = structure.ray_eps
+        occluders = world.tri
+        if structure.optics.any_dielectric:  # clear glass casts no shadow (beams do caustics)
+            glass = [m is not None for m in structure.optics.index_models]
+            clear = jnp.asarray(glass)[tri_material]
+            occluders = jnp.where(clear[:, None, None], world.tri[:, :1], world.tri)
         # Offset along the geometric normal, to the side the light is on.
         gn = world.normal[tri_index]
         side = jnp.sign(jnp.einsum("rc,rlc->rl", gn, dirs))
@@ -94,7 +100,7 @@ def light_factors(structure, params, world: World, tri_index, points, normals):
         for l in range(structure.light_count):
             origin = points + gn * (side[:, l, None] * eps)
             blocked = raycast.occluded(
-                origin, dirs[:, l], dist[:, l] - 2 * eps, world.tri, eps, skip=tri_index
+                origin, dirs[:, l], dist[:, l] - 2 * eps, occluders, eps, skip=tri_index
             )
             vis.append(jnp.where(blocked, 0.0, 1.0).astype(points.dtype))
         visibility = jnp.stack(vis, -1)
@@ -125,7 +131,9 @@ def compute_lightmap(structure, data, params, world: World, folded) -> Lightmap:
         xyz = folded.ambient[m]
         if n_lights == 0:
             return xyz, jnp.zeros((p.shape[0], 0), p.dtype)
-        factor, vis = light_factors(structure, params, world, i, p, nrm)
+        factor, vis = light_factors(
+            structure, params, world, i, p, nrm, tri_material=data["tri_material"]
+        )
         xyz = xyz + jnp.einsum("rl,rlc->rc", factor, folded.diffuse[m])
         return xyz, vis
 

@@ -15,6 +15,7 @@ from typing import Any
 import jax
 import numpy as np
 
+from .beams import beam_light
 from .camera import camera_pass
 from .lightmap import Lightmap, compute_lightmap
 from .materials import evaluate_spectra, fold
@@ -29,10 +30,18 @@ def _prepare(structure, data, params):
     return world, folded
 
 
+def _light(structure, data, params, world, folded) -> Lightmap:
+    lightmap = compute_lightmap(structure, data, params, world, folded)
+    if structure.optics.beam_pass:  # static: scenes without beams do no beam work
+        beams = beam_light(structure, data, params, world, folded)
+        lightmap = lightmap._replace(xyz=lightmap.xyz + beams)
+    return lightmap
+
+
 def lightmap_pass(structure, data, params) -> Lightmap:
-    """The lit textures of a scene (pure)."""
+    """The lit textures of a scene, with the light beams deposit (pure)."""
     world, folded = _prepare(structure, data, params)
-    return compute_lightmap(structure, data, params, world, folded)
+    return _light(structure, data, params, world, folded)
 
 
 def camera_only(structure, data, params, lightmap: Lightmap):
@@ -44,7 +53,7 @@ def camera_only(structure, data, params, lightmap: Lightmap):
 def render_image(structure, data, params):
     """The (H, W, 3) linear sRGB image of a scene (pure, differentiable)."""
     world, folded = _prepare(structure, data, params)
-    lightmap = compute_lightmap(structure, data, params, world, folded)
+    lightmap = _light(structure, data, params, world, folded)
     return camera_pass(structure, data, params, world, lightmap, folded)
 
 

@@ -25,7 +25,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import geometry, observer, schema
+from . import dielectric, geometry, observer, schema
+from .beams import OpticsStructure, beam_params
 from .errors import ConfigError, suggest
 from .spectrum import SpectrumSpec, WavelengthGrid, evaluate_spectrum, parse_spectrum
 
@@ -64,6 +65,7 @@ class Structure:
     triangle_count: int
     texel_count: int
     spectra: tuple[tuple[str, SpectrumSpec], ...]
+    optics: OpticsStructure = OpticsStructure()  # dielectrics and beams
 
     @property
     def light_count(self) -> int:
@@ -100,7 +102,7 @@ class Structure:
                 else ("no light" if lights == 0 else "per pixel"),
             ),
             ("camera", True, f"{self.width}x{self.height}, {self.supersampling**2} rays/pixel"),
-            ("beam pass (dispersion)", False, "no dielectric material and no beam source"),
+            self.optics.pass_line(self.grid.bins),
             ("fluorescence", False, "no fluorescent material"),
         ]
         return out
@@ -295,6 +297,20 @@ def _validate(config: dict) -> dict:
     for lname, light in out["lights"].items():
         if light["type"] == "directional" and np.linalg.norm(light["direction"]) == 0:
             raise ConfigError(f"lights.{lname}.direction", "must not be zero", light["direction"])
+    for bname, beam in out["beams"].items():
+        axis = np.subtract(beam["target"], beam["position"])
+        if np.linalg.norm(axis) == 0:
+            raise ConfigError(
+                f"beams.{bname}.target", "must differ from the position", axis.tolist()
+            )
+        if beam["pattern"] == "fan" and np.linalg.norm(
+            np.cross(axis, beam["spread_direction"])
+        ) <= (1e-9 * np.linalg.norm(axis) * np.linalg.norm(beam["spread_direction"])):
+            raise ConfigError(
+                f"beams.{bname}.spread_direction",
+                "must not be parallel to the beam's axis (target - position)",
+                beam["spread_direction"],
+            )
     return out
 
 
@@ -353,7 +369,15 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
             if mat[term] is not None:
                 entry[term] = spectrum(mat[term], f"materials.{name}.{term}")
         entry["shininess"] = vec(mat["shininess"])
+        if mat["type"] == "dielectric":
+            entry.update(dielectric.material_params(mat, f"materials.{name}"))
+            dielectric.check_index(mat["index_model"], entry, f"materials.{name}", grid.edges)
         params["materials"][name] = entry
+    params["beams"] = {}
+    for name, beam in cfg["beams"].items():
+        params["beams"][name] = beam_params(beam) | {
+            "spectrum": spectrum(beam["spectrum"], f"beams.{name}.spectrum")
+        }
 
     # Geometry: local triangles per object, in canonical vertex order.
     material_index = {m: i for i, m in enumerate(cfg["materials"])}
@@ -439,6 +463,21 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
         triangle_count=int(len(local_tris)),
         texel_count=int(layout.count),
         spectra=tuple(spectra),
+        optics=OpticsStructure(
+            index_models=tuple(
+                m["index_model"] if m["type"] == "dielectric" else None
+                for m in cfg["materials"].values()
+            ),
+            fresnel=tuple(m.get("fresnel", True) for m in cfg["materials"].values()),
+            beam_names=tuple(cfg["beams"]),
+            beam_patterns=tuple(b["pattern"] for b in cfg["beams"].values()),
+            beam_rays=tuple(b["rays"] for b in cfg["beams"].values()),
+            beam_bounces=tuple(b["bounces"] for b in cfg["beams"].values()),
+            beam_samples=tuple(b["wavelength_samples"] for b in cfg["beams"].values()),
+            beam_sigma=tuple(b["splat_sigma"] for b in cfg["beams"].values()),
+            beam_median=tuple(b["median_filter"] for b in cfg["beams"].values()),
+            glass_bounces=r["glass_bounces"],
+        ),
     )
     params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), params)
     data = {k: jnp.asarray(v) for k, v in data.items()}

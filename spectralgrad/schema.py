@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from .dielectric import GLASSES, INDEX_MODELS
 from .errors import ConfigError, suggest
 
 __all__ = ["Field", "SECTIONS", "NAMED_SECTIONS", "check_section", "check_number", "reference"]
@@ -167,6 +168,14 @@ RENDER = {
     "chunk": Field(
         "int", 65536, "rays traced at once (bounds peak memory)", "rays", low=256, high=1 << 24
     ),
+    "glass_bounces": Field(
+        "int",
+        4,
+        "dielectric surfaces a camera ray passes through before it is dropped (black)",
+        "",
+        low=1,
+        high=64,
+    ),
 }
 
 CAMERA = {
@@ -208,11 +217,72 @@ LIGHT = {
     ),
 }
 
+MATERIAL_TYPES = ("phong", "dielectric")
+_DIELECTRIC = ("dielectric",)
 MATERIAL = {
+    "type": Field(
+        "choice",
+        "phong",
+        "phong: lit textures; dielectric: clear glass that refracts (no texture)",
+        choices=MATERIAL_TYPES,
+    ),
     "diffuse": Field("spectrum", 0.8, "diffuse reflectance Kd, in [0, 1]"),
     "ambient": Field("spectrum", None, "ambient reflectance Ka (default: the diffuse one)"),
     "specular": Field("spectrum", None, "specular reflectance Ks (default: none)"),
     "shininess": Field("float", 32.0, "Phong exponent n", "", low=0.0, high=1e5, open_low=True),
+    # Dielectrics (see spectralgrad/dielectric.py and docs/dispersion.md). Model keys
+    # default to None so that one set for another model is an error.
+    "index_model": Field(
+        "choice",
+        "sellmeier",
+        "n(λ): linear (thesis), cauchy, or sellmeier",
+        choices=INDEX_MODELS,
+        only_for=_DIELECTRIC,
+    ),
+    "base_index": Field(
+        "float",
+        None,
+        "linear: n at reference_wavelength (default 1.5168)",
+        "",
+        low=0.0,
+        open_low=True,
+        only_for=_DIELECTRIC,
+    ),
+    "index_coefficient": Field(
+        "float",
+        None,
+        "linear: fall of n per µm of wavelength (default 0.049)",
+        "1/µm",
+        only_for=_DIELECTRIC,
+    ),
+    "reference_wavelength": Field(
+        "float",
+        None,
+        "linear: where n = base_index (default 587.56, the d line)",
+        "nm",
+        low=0.0,
+        open_low=True,
+        only_for=_DIELECTRIC,
+    ),
+    "cauchy_a": Field("float", None, "cauchy: A (default 1.5046)", "", only_for=_DIELECTRIC),
+    "cauchy_b": Field("float", None, "cauchy: B (default 0.0042)", "µm²", only_for=_DIELECTRIC),
+    "cauchy_c": Field("float", None, "cauchy: C (default 0)", "µm⁴", only_for=_DIELECTRIC),
+    "glass": Field(
+        "choice",
+        None,
+        "sellmeier: a named glass (default N-BK7)",
+        choices=tuple(GLASSES),
+        only_for=_DIELECTRIC,
+    ),
+    "sellmeier_b": Field(
+        "vec3", None, "sellmeier: B1, B2, B3 (instead of glass)", "", only_for=_DIELECTRIC
+    ),
+    "sellmeier_c": Field(
+        "vec3", None, "sellmeier: C1, C2, C3 (instead of glass)", "µm²", only_for=_DIELECTRIC
+    ),
+    "fresnel": Field(
+        "bool", True, "weight transmitted power by Fresnel's 1 - R", only_for=_DIELECTRIC
+    ),
 }
 
 OBJECT_TYPES = ("room", "cube", "tetrahedron", "prism", "quad", "mesh")
@@ -250,6 +320,51 @@ OBJECT = {
     ),
 }
 
+BEAM_PATTERNS = ("fan", "cone")
+BEAM = {
+    "position": Field("vec3", _NO_DEFAULT, "point the rays start from", "world units"),
+    "target": Field("vec3", _NO_DEFAULT, "point the beam's axis aims at", "world units"),
+    "spectrum": Field("spectrum", "D65", "spectral shape of the emitted power"),
+    "power": Field("float", 1.0, "total radiant power over all rays and bins", "W", low=0.0),
+    "pattern": Field(
+        "choice", "fan", "fan: rays in one plane; cone: a disc of directions", choices=BEAM_PATTERNS
+    ),
+    "rays": Field("int", 64, "number of rays (static)", "", low=1, high=1 << 20),
+    "spread": Field(
+        "float", 4.0, "full angle of the fan, or of the cone", "degrees", low=0.0, high=179.0
+    ),
+    "spread_direction": Field(
+        "vec3", [0.0, 1.0, 0.0], "fan: the direction the fan opens towards (off the axis)"
+    ),
+    "bounces": Field(
+        "int",
+        8,
+        "dielectric surfaces a ray passes before it is dropped (static)",
+        "",
+        low=1,
+        high=64,
+    ),
+    "wavelength_samples": Field(
+        "int",
+        4,
+        "rays traced per bin at evenly spaced wavelengths inside it (against banding)",
+        "",
+        low=1,
+        high=64,
+    ),
+    "splat_sigma": Field(
+        "float",
+        1.0,
+        "width of the Gaussian splat kernel (cut at 5 sigma)",
+        "texels",
+        low=0.5,
+        high=16.0,
+    ),
+    "median_filter": Field(
+        "bool", False, "3x3 median filter over the beam's light per triangle (not in fits)"
+    ),
+}
+
 # Sections holding one table; sections holding named tables.
 SECTIONS: dict[str, dict[str, Field]] = {
     "wavelengths": WAVELENGTHS,
@@ -261,6 +376,7 @@ NAMED_SECTIONS: dict[str, dict[str, Field]] = {
     "lights": LIGHT,
     "materials": MATERIAL,
     "objects": OBJECT,
+    "beams": BEAM,
 }
 
 
