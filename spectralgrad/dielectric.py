@@ -92,6 +92,7 @@ _MODEL_KEYS = {
 
 def _where_safe(ok, x, fill):
     """`x` where `ok`, else `fill`, for an input to a singular function (double where)."""
+    x = jnp.asarray(x)
     return jnp.where(ok, x, jnp.asarray(fill, x.dtype))
 
 
@@ -206,7 +207,15 @@ def material_params(mat: dict, where: str) -> dict[str, np.ndarray]:
 def check_index(model: str, params: dict, where: str, wavelengths: np.ndarray) -> None:
     """Reject an index model that is not a finite `n > 0` over the wavelength grid."""
     wl = np.asarray(wavelengths, np.float64)
+    wl = np.union1d(wl, np.linspace(wl.min(), wl.max(), 1 + int(np.ptp(wl))))
     x2 = (wl / 1000) ** 2
+    if model == "sellmeier":  # a resonance inside the range: n goes through infinity
+        for ci in np.asarray(params["sellmeier_c"]):
+            if x2.min() <= ci <= x2.max():
+                raise ConfigError(
+                    f"{where}.index_model",
+                    f"has a resonance at {1000 * np.sqrt(ci):g} nm, inside the wavelength range",
+                )
     with np.errstate(all="ignore"):
         if model == "sellmeier":
             b, c = params["sellmeier_b"], params["sellmeier_c"]
