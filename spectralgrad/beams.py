@@ -17,7 +17,8 @@ Splatting (`splat`): a deposit's power goes to the texels of the triangle hit
 through a Gaussian in texel space (sigma `splat_sigma` texels, cut at 5 sigma,
 the cut-off subtracted so the kernel is continuous), its weights renormalised
 over the texels of that triangle so that no energy is created or lost. Dividing
-by the texel's area gives irradiance, which the material's folded response
+by the texel's area and the bin's width gives spectral irradiance, which the
+material's folded response
 (`materials.Folded.response`) turns into the XYZ added to the lightmap. It is
 differentiable with respect to where rays land, hence with respect to index
 parameters, geometry and the beam.
@@ -484,8 +485,11 @@ def beam_light(structure, data, params, world, folded):
         )
         safe = jnp.where(dep.index >= 0, dep.index, 0)
         m = data["tri_material"][safe]
-        irradiance = dep.power / area[safe]
-        xyz = folded.response[m, :, bins[column]] * irradiance[:, None]
+        # Irradiance per nm: the observer's response takes bin-averaged spectral densities.
+        k = bins[column]
+        width = data["edges"][1:] - data["edges"][:-1]
+        irradiance = dep.power / (area[safe] * width[k])
+        xyz = folded.response[m, :, k] * irradiance[:, None]
         light = splat(data, structure.texel_count, dep.index, dep.u, dep.v, xyz, o.beam_sigma[b])
         if o.beam_median[b]:
             light = median_filter(data, light)

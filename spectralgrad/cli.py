@@ -2,6 +2,7 @@
 
     spectralgrad render CONFIG -o OUT [--set KEY=VALUE ...] [--width W] [--height H] [--quiet]
     spectralgrad info CONFIG [--set KEY=VALUE ...]
+    spectralgrad trace CONFIG -o paths.json [--set KEY=VALUE ...]
 
 Every problem with the input prints one line naming the key or file and the
 value, and exits with code 2. Outputs are written atomically.
@@ -40,6 +41,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--height", type=int, help="image height (overrides render.height)")
     i = sub.add_parser("info", help="print a scene's structure and which passes run")
     common(i)
+    t = sub.add_parser("trace", help="write every beam ray's path (events) to JSON")
+    common(t)
+    t.add_argument("-o", "--output", required=True, help="output file (.json)")
     return p
 
 
@@ -80,11 +84,35 @@ def _info(args) -> int:
     return 0
 
 
+def _trace(args) -> int:
+    from . import io
+    from .progress import Progress
+    from .scene import load_scene
+    from .trace import trace_paths, write_paths
+
+    progress = Progress(args.quiet)
+    out = io.check_output_path(args.output, formats=(".json",))
+    with progress.step(f"loading {args.config}"):
+        scene = load_scene(args.config, _overrides(args))
+    if not scene.structure.optics.beam_names:
+        raise ConfigError("beams", "the scene has no beam source to trace")
+    with progress.step("tracing beams"):
+        paths = trace_paths(scene)
+    with progress.step(f"writing {out} ({len(paths['paths'])} paths)"):
+        try:
+            write_paths(out, paths)
+        except OSError as e:
+            raise ConfigError(str(out), f"cannot write: {e.strerror or e}") from None
+    return 0
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     try:
         if args.command == "render":
             return _render(args)
+        if args.command == "trace":
+            return _trace(args)
         return _info(args)
     except ConfigError as e:
         print(f"spectralgrad: error: {e}", file=sys.stderr)

@@ -539,3 +539,71 @@ def test_sellmeier_outside_its_range_is_rejected():
         sg.ConfigError, match=r"materials\.glass\.index_model: has a resonance at 249\.6"
     ):
         sg.load_scene(cfg)
+
+
+TRACE_SCENE = """
+[wavelengths]
+start = 400.0
+end = 700.0
+bins = 3
+[render]
+width = 8
+height = 8
+texel_density = 1.0
+[materials.glass]
+type = "dielectric"
+glass = "N-BK7"
+[materials.wall]
+diffuse = 0.5
+[objects.room]
+type = "room"
+scale = 16.0
+material = "wall"
+[objects.prism]
+type = "prism"
+material = "glass"
+[beams.sun]
+position = [-2.6, -0.76, 0.0]
+target = [-0.25, 0.14, 0.0]
+rays = 2
+spread = 2.0
+spread_direction = [0.0, 0.0, 1.0]
+"""
+
+
+@pytest.mark.slow
+def test_trace_command_writes_every_path(tmp_path):
+    import json
+
+    from .test_cli import run
+
+    cfg = tmp_path / "prism.toml"
+    cfg.write_text(TRACE_SCENE)
+    out = tmp_path / "paths.json"
+    r = run("trace", cfg, "-o", out, "--quiet", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    paths = json.loads(out.read_text())
+    assert len(paths["paths"]) == 2 * 3
+    first = paths["paths"][0]
+    assert [e["kind"] for e in first["events"]] == ["refract", "refract", "absorb"]
+    ev = first["events"][0]
+    assert ev["surface"] == "prism.left_face" and ev["n1"] == 1.0
+    assert ev["n2"] == pytest.approx(1.5253, abs=1e-4)  # N-BK7 at 450 nm
+    assert set(ev) == {
+        "kind",
+        "point",
+        "surface",
+        "normal",
+        "incoming",
+        "outgoing",
+        "n1",
+        "n2",
+        "power",
+    }
+    assert first["events"][-1]["surface"].startswith("room.")
+    # No beam: one line, exit code 2.
+    cfg.write_text(TRACE_SCENE.split("[beams.sun]")[0])
+    r = run("trace", cfg, "-o", out, cwd=tmp_path)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "no beam source" in r.stderr
+    r = run("trace", cfg, "-o", tmp_path / "paths.txt", cwd=tmp_path)
+    assert r.returncode == 2 and "unknown output format" in r.stderr
