@@ -1,32 +1,39 @@
 """spectralgrad against Mitsuba 3 on the same scene: time needed for a given error.
 
-    .venv/bin/python experiments/vs_mitsuba.py                 # full run, a few minutes
+    .venv/bin/python experiments/vs_mitsuba.py                 # full run, about 4 minutes
     .venv/bin/python experiments/vs_mitsuba.py --quick         # smoke run, seconds
-    .venv/bin/python experiments/vs_mitsuba.py --reference-spp 65536
+    .venv/bin/python experiments/vs_mitsuba.py --reference-passes 16 --no-cache
 
 Both renderers draw `configs/room_direct.toml`: a diffuse room with cubes and
 tetrahedra, ColorChecker reflectances, three point lights with blackbody and
 Gaussian spectra, direct light with shadows. Mitsuba gets the same world-space
-triangles (one PLY file per material, written from `spectralgrad.world`), the
-same continuous spectra sampled at 1 nm (not spectralgrad's bin averages), a
-box pixel filter and a spectral film whose three channels are the CIE 1931 2°
-colour matching functions at 1 nm (the observer spectralgrad bins), so both
-compute one physical quantity: XYZ of π × the radiance leaving each surface
-(spectralgrad's diffuse term is `Kd × irradiance` without 1/π; Mitsuba's
-diffuse BSDF is ρ/π), converted to linear sRGB by the same matrix.
+triangles (one PLY file per material, written from `spectralgrad.world`, winding
+kept), the same continuous spectra sampled every 1 nm (not spectralgrad's bin
+averages) and a box pixel filter, and renders with its `direct` integrator. Both
+compute one physical quantity: π × the radiance leaving each surface
+(spectralgrad's diffuse term is `Kd × irradiance` without 1/π; Mitsuba's diffuse
+BSDF is ρ/π and its point light's `intensity` is a radiant intensity, like
+ours), seen by the CIE 1931 2° observer, in linear sRGB. Mitsuba's `hdrfilm`
+uses its own 5-nm CIE table (0.1 % from the 1-nm table spectralgrad bins, for
+these spectra); `--film specfilm` uses the 1-nm table exactly, at about 1.6x
+Mitsuba's cost per sample.
 
-The one reference is Mitsuba at `--reference-spp` samples per pixel (averaged
-over independent passes, whose spread gives the reference's own noise). Each
-renderer is timed warm (median of several runs, Mitsuba with `dr.sync_thread()`)
-across its quality knobs, the runs of both interleaved so that a change in the
-machine's load hits both. For each error level it prints the time each needs
-(log-log interpolation along each one's Pareto front) and the ratio, and writes
-`experiments/out/vs_mitsuba.json`, a time-against-error plot
-`vs_mitsuba_plot.png` and the renders side by side, `vs_mitsuba_images.png`.
+The one reference is Mitsuba with its orthogonal-array sampler at
+`--reference-spp` samples per pixel in each of `--reference-passes` independent
+passes (their spread gives the reference's own noise), cached in the output
+folder. Each renderer is timed warm (median of several runs, Mitsuba with
+`dr.sync_thread()`) across its quality knobs: Mitsuba's samples per pixel with
+its default (independent) sampler and with the orthogonal-array one, which
+converges fastest here; spectralgrad's texel density, supersampling and bins.
+The runs of all settings are interleaved in shuffled rounds, so a change in the
+machine's load hits both renderers. For each error level it prints the time each
+needs (log-log interpolation along each one's Pareto front) and the ratio, and
+writes `vs_mitsuba.json`, a time-against-error plot `vs_mitsuba_plot.png` and
+the renders side by side, `vs_mitsuba_images.png`, to `experiments/out/`.
 
 Mitsuba is optional (`pip install -e '.[mitsuba]'`; its `llvm_ad_spectral`
-variant needs Debian's `libllvm19`, see docs/README-mitsuba.md). The export
-functions here need only spectralgrad.
+variant needs Debian's `libllvm19`, else `scalar_spectral` is used; see
+docs/README-mitsuba.md). The export functions here need only spectralgrad.
 """
 
 from __future__ import annotations
@@ -62,6 +69,7 @@ STEP_NM = 1.0
 
 # (texel density, supersampling, bins): spectralgrad's quality knobs, cheap to dear.
 SG_KNOBS = [
+    (1.0, 1, 7),
     (2.5, 1, 14),
     (5.0, 1, 21),
     (10.0, 2, 42),
@@ -761,11 +769,13 @@ def _print_tables(results, jobs, names):
         line = f"{100 * row['rel_rmse']:>6.1f} %  {cell(row['spectralgrad']):>17}"
         for n in others:
             ratio = row["ratio"][n]
-            line += f"  {cell(row[n]):>24}  " + (f"{ratio:.0f}x" if ratio else "-")
+            mark = ">=" if row["spectralgrad"]["how"] == "at most" else ""
+            mark = "~" if row[n]["how"] == "extrapolated" else mark
+            line += f"  {cell(row[n]):>24}  " + (f"{mark}{ratio:.0f}x" if ratio else "-")
         print(line)
     print(
-        "(<= : even the cheapest setting is better than the level; ~ : extrapolated along "
-        "the last two points)"
+        "(<= : even the cheapest setting is better than the level, so the ratio is a lower"
+        " bound; ~ : extrapolated, error ~ spp^-b fitted to the three highest spp, time ~ spp)"
     )
 
 
