@@ -436,7 +436,7 @@ class MitsubaRenderer:
 class SpectralgradRenderer:
     """A full (lightmap + camera) spectralgrad render at fixed static knobs."""
 
-    def __init__(self, config, density, supersampling, bins, width, height):
+    def __init__(self, config, density, supersampling, bins, width, height, chunk=None):
         self.knobs = (density, supersampling, bins)
         self.scene = sg.load_scene(
             config,
@@ -446,7 +446,8 @@ class SpectralgradRenderer:
                 ("wavelengths.bins", bins),
                 ("render.width", width),
                 ("render.height", height),
-            ],
+            ]
+            + ([("render.chunk", chunk)] if chunk else []),
         )
         check_direct_only(self.scene)
         st, data, params = self.scene.structure, self.scene.data, self.scene.params
@@ -665,7 +666,9 @@ def run(args):
             )
     print(f"Mitsuba {mr.mi.__version__}, variant {mr.variant}, film {args.film}")
     for density, ss, bins in args.sg_knobs:
-        r = SpectralgradRenderer(args.config, density, ss, bins, args.width, args.height)
+        r = SpectralgradRenderer(
+            args.config, density, ss, bins, args.width, args.height, args.chunk
+        )
         jobs.append(
             {
                 "renderer": "spectralgrad",
@@ -723,6 +726,7 @@ def run(args):
             "integrator": "direct (emitter_samples 1, bsdf_samples 0), box filter",
         },
         "jax": {"version": jax.__version__, "backend": jax.default_backend()},
+        "spectralgrad_chunk": args.chunk,
         "cpu_count": os.cpu_count(),
         "best_spectralgrad_vs_reference": best["rel_rmse"],
         "runs": [{k: v for k, v in j.items() if k not in ("obj", "run", "image")} for j in jobs],
@@ -952,6 +956,12 @@ def main(argv=None):
         type=float,
         default=10.0,
         help="seconds per setting after which it stops at --min-runs",
+    )
+    p.add_argument(
+        "--chunk",
+        type=int,
+        default=16384,
+        help="spectralgrad's render.chunk (rays per batch; changes speed, not the image)",
     )
     p.add_argument("--variant", help="Mitsuba variant (default: llvm_ad_spectral if it works)")
     p.add_argument("--no-cache", action="store_true", help="re-render the reference")
