@@ -2,6 +2,7 @@
 
     spectralgrad render CONFIG -o OUT [--set KEY=VALUE ...] [--width W] [--height H] [--quiet]
     spectralgrad info CONFIG [--set KEY=VALUE ...]
+    spectralgrad fit FIT_CONFIG -o DIR [--set KEY=VALUE ...] [--solver NAME] [--max-steps N]
 
 Every problem with the input prints one line naming the key or file and the
 value, and exits with code 2. Outputs are written atomically.
@@ -40,6 +41,15 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--height", type=int, help="image height (overrides render.height)")
     i = sub.add_parser("info", help="print a scene's structure and which passes run")
     common(i)
+    f = sub.add_parser(
+        "fit",
+        help="fit free scene parameters to target images (exit 3 if the solver did not "
+        "converge, 130 if interrupted; both still write their best result)",
+    )
+    common(f)
+    f.add_argument("-o", "--output", required=True, help="output directory (result.json, fit.png)")
+    f.add_argument("--solver", help="override the fit config's solver.name")
+    f.add_argument("--max-steps", type=int, help="override the fit config's solver.max_steps")
     return p
 
 
@@ -80,11 +90,19 @@ def _info(args) -> int:
     return 0
 
 
+def _fit(args) -> int:
+    from .fitcli import run_fit
+
+    return run_fit(args, _overrides(args))
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     try:
         if args.command == "render":
             return _render(args)
+        if args.command == "fit":
+            return _fit(args)
         return _info(args)
     except ConfigError as e:
         print(f"spectralgrad: error: {e}", file=sys.stderr)

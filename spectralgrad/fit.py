@@ -779,10 +779,13 @@ def fit(
         name, message, converged = "interrupted", "interrupted before the solver finished", False
 
     x = physical(best_y)
-    unc = None
-    if uncertainty and not interrupted:
-        unc = _uncertainty(structures, slots, layout, groups, x, ydtype)
-    images_out = _report_images(names, scenes, images, layout, x)
+    unc, images_out = None, {}
+    try:
+        if uncertainty and not interrupted:
+            unc = _uncertainty(structures, slots, layout, groups, x, ydtype)
+        images_out = _report_images(names, scenes, images, layout, x)
+    except KeyboardInterrupt:  # a second Ctrl-C: give up the extras, keep the numbers
+        pass
     truth = layout.split(layout.truth)
     err = x - layout.truth
     return FitResult(

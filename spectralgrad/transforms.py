@@ -90,7 +90,6 @@ DOMAINS: list[tuple[str, Domain]] = [
     ("materials.*.fluorescence.*_width", _POSITIVE),
     ("materials.*.fluorescence.absorption", _NON_NEGATIVE),
     ("materials.*.*index", Domain(1.0, None, open_low=True, what="a refractive index")),
-    ("materials.*.*.base_index", Domain(1.0, None, open_low=True, what="a refractive index")),
     ("materials.*.*.value", _REFLECTANCE),
     ("materials.*.*.values", _REFLECTANCE),
     ("materials.*.*.peak", _REFLECTANCE),

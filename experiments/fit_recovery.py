@@ -1,0 +1,194 @@
+"""Fit recovery: run a fit config from N random initial values within its bounds.
+
+    .venv/bin/python experiments/fit_recovery.py configs/fit_phong.toml -n 20
+    .venv/bin/python experiments/fit_recovery.py configs/fit_dispersion.toml \
+        --stages pixel --stages cumsum:x,pixel      # success with and without widening
+
+Each run draws every free parameter uniformly within its bounds (so every
+bound must be finite), fits, and counts as a success when the solver converged
+and every parameter is within its `tolerance` of the truth. Prints one line per
+run, then per stage list: the success rate, the median and worst error of each
+parameter over the successes, and the times (the first fit includes
+compilation; the others reuse it). `--json FILE` also writes the numbers.
+
+Stage lists: comma-separated stages, each `pixel`, `cumsum:AXIS` (x, y, both)
+or `blur:SIGMA` (pixels); e.g. `blur:4,blur:1,pixel`. Without `--stages`, the
+config's own stages run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+import time
+
+import numpy as np
+
+from spectralgrad import fit as fitting
+from spectralgrad.errors import ConfigError
+from spectralgrad.scene import parse_assignment
+
+
+def parse_stages(text: str) -> list[fitting.Stage]:
+    stages = []
+    for part in text.split(","):
+        kind, _, arg = part.strip().partition(":")
+        if kind == "cumsum":
+            stages.append(fitting.Stage("cumsum", axis=arg or "x"))
+        elif kind == "blur":
+            stages.append(fitting.Stage("blur", sigma=float(arg or 2.0)))
+        else:
+            stages.append(fitting.Stage(kind))
+    for i, st in enumerate(stages):
+        fitting._check_stage(st, f"--stages[{i}]")
+    return stages
+
+
+def draw_initial(spec: fitting.FitSpec, rng) -> dict[str, object]:
+    """Uniform initial values inside every free parameter's bounds."""
+    layout = fitting._resolve_free(spec.free, [t.scene or spec.scene for t in spec.targets])
+    if not (np.all(np.isfinite(layout.low)) and np.all(np.isfinite(layout.high))):
+        bad = [
+            s.name
+            for s in layout.slots
+            if not np.all(np.isfinite(layout.low[s.offset : s.offset + s.size]))
+            or not np.all(np.isfinite(layout.high[s.offset : s.offset + s.size]))
+        ]
+        raise ConfigError(f"free parameter {bad[0]}", "needs finite bounds to draw starts from")
+    # Stay a hair inside: a start exactly on a bound is not allowed.
+    margin = 1e-6 * (layout.high - layout.low)
+    x = rng.uniform(layout.low + margin, layout.high - margin)
+    return {
+        s.name: x[s.offset : s.offset + s.size].reshape(s.shape).tolist()
+        if s.shape
+        else float(x[s.offset])
+        for s in layout.slots
+    }
+
+
+def run(spec, n, seed, stages, solver, verbose=True):
+    rng = np.random.default_rng(seed)
+    runs = []
+    for i in range(n):
+        init = draw_initial(spec, rng)
+        kw = {"stages": stages} if stages is not None else {}
+        if solver:
+            kw["solver"] = solver
+        res = spec.with_initial(init).run(uncertainty=False, **kw)
+        err = {k: np.abs(np.asarray(v, np.float64)) for k, v in res.error.items()}
+        ok = res.converged and res.within_tolerance
+        runs.append(
+            {
+                "initial": init,
+                "values": res.values,
+                "error": {k: v.tolist() for k, v in err.items()},
+                "converged": res.converged,
+                "success": ok,
+                "steps": res.steps,
+                "loss": res.loss,
+                "time": res.wall_time,
+                "result": res.result,
+            }
+        )
+        if verbose:
+            errs = "  ".join(f"{_name(k)} {_num(v)}" for k, v in err.items())
+            print(
+                f"  run {i + 1:3d}: {'ok  ' if ok else 'FAIL'} {res.steps:4d} steps "
+                f"{res.wall_time:7.2f} s  loss {res.loss:.2e}  |error| {errs}"
+                + ("" if res.converged else f"  ({res.result})"),
+                flush=True,
+            )
+    return runs
+
+
+def _name(path: str) -> str:
+    return ".".join(path.split(".")[-2:])
+
+
+def _num(v) -> str:
+    v = np.asarray(v, np.float64)
+    return f"{float(v.max()):.2e}"
+
+
+def report(label, runs, parameters) -> dict:
+    n = len(runs)
+    good = [r for r in runs if r["success"]]
+    times = [r["time"] for r in runs]
+    out = {
+        "stages": label,
+        "runs": n,
+        "successes": len(good),
+        "success_rate": len(good) / n if n else math.nan,
+        "first_time": times[0] if times else math.nan,
+        "median_time": statistics.median(times[1:]) if n > 1 else math.nan,
+        "max_time": max(times[1:]) if n > 1 else math.nan,
+        "median_steps": statistics.median(r["steps"] for r in runs) if runs else math.nan,
+        "errors": {},
+    }
+    print(f"stages {label}: {len(good)}/{n} succeeded ({100 * out['success_rate']:.0f} %)")
+    for p in parameters:
+        errs = [float(np.max(r["error"][p])) for r in good]
+        if errs:
+            med, worst = statistics.median(errs), max(errs)
+            out["errors"][p] = {"median": med, "max": worst}
+            print(f"  {p}: |error| median {med:.3g}, max {worst:.3g} (over successes)")
+    print(
+        f"  time per fit: first {out['first_time']:.2f} s (with compilation), "
+        f"then median {out['median_time']:.2f} s, max {out['max_time']:.2f} s; "
+        f"median {out['median_steps']} steps"
+    )
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("config", help="a fit config (configs/fit_*.toml)")
+    p.add_argument("-n", type=int, default=20, help="random starts (default 20)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--stages",
+        action="append",
+        help="a stage list to compare (repeatable), e.g. pixel or cumsum:x,pixel",
+    )
+    p.add_argument("--solver", choices=fitting.SOLVERS)
+    p.add_argument("--noise", type=float, help="relative noise on synthetic targets")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--quiet", action="store_true", help="no line per run")
+    p.add_argument("--json", help="also write the numbers to this file")
+    args = p.parse_args(argv)
+    try:
+        spec = fitting.load_fit_config(args.config, [parse_assignment(s) for s in args.set])
+        if args.noise is not None:
+            spec.noise = fitting.Noise(relative=args.noise, seed=args.seed)
+        lists = [(s, parse_stages(s)) for s in args.stages] if args.stages else [(None, None)]
+        parameters = [f.path for f in spec.free]
+        s = spec.scene.structure
+        print(
+            f"{args.config}: {len(spec.targets)} targets at {s.width}x{s.height}, "
+            f"{s.grid.bins} bins, {s.dtype}; solver {args.solver or spec.solver}; "
+            f"{args.n} random starts (seed {args.seed})"
+            + (f"; noise {args.noise:g}" if args.noise else "")
+        )
+        summaries = []
+        for text, stages in lists:
+            label = text or ",".join(st.label() for st in spec.stages)
+            t0 = time.perf_counter()
+            runs = run(spec, args.n, args.seed, stages, args.solver, not args.quiet)
+            out = report(label, runs, parameters)
+            out["wall_time"] = time.perf_counter() - t0
+            out["runs_detail"] = runs
+            summaries.append(out)
+    except ConfigError as e:
+        print(f"fit_recovery: error: {e}", file=sys.stderr)
+        return 2
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump(summaries, f, indent=2, default=float)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

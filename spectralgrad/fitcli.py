@@ -1,0 +1,146 @@
+"""`spectralgrad fit`: run a fit config, show progress, checkpoint, write the report.
+
+Kept apart from `cli.py` so that the command's parser stays one small table.
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+import sys
+import time
+
+from . import fit as fitting
+from .errors import ConfigError
+from .progress import Progress
+
+__all__ = ["run_fit", "summary"]
+
+
+def _output_dir(path) -> pathlib.Path:
+    out = pathlib.Path(path)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(str(out), "is a file; the fit writes a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ConfigError(str(out), f"cannot create the output directory: {e.strerror}") from None
+    probe = out / ".spectralgrad-write-test"
+    try:
+        probe.write_text("")
+        probe.unlink()
+    except OSError:
+        raise ConfigError(str(out), "the output directory is not writable") from None
+    return out
+
+
+class _Reporter:
+    """A one-line progress bar with the loss on a terminal, and a checkpoint file.
+
+    The checkpoint (`result.json` with `"status": "running"`) is rewritten after
+    the first step and then at most every `every` seconds, so even a killed fit
+    leaves its last values behind; the final report replaces it.
+    """
+
+    def __init__(self, progress: Progress, out: pathlib.Path, spec, max_steps, every=2.0):
+        self.progress, self.out, self.every = progress, out, every
+        self.stages = [s.label() for s in spec.stages]
+        self.max_steps = [s.max_steps or max_steps for s in spec.stages]
+        self.last = -math.inf
+        self.start = time.perf_counter()
+
+    def __call__(self, info):
+        k = info["stage"]
+        if self.progress.enabled:
+            done = sum(self.max_steps[:k])
+            total = sum(self.max_steps)
+            width = 24
+            filled = min(width, int(width * info["step"] / max(total, 1)))
+            bar = "#" * filled + "." * (width - filled)
+            self.progress.stream.write(
+                f"\r[{bar}] stage {k + 1}/{len(self.stages)} ({self.stages[k]}) "
+                f"step {info['step'] - done if info['step'] > done else info['step']} "
+                f"loss {info['loss']:.3e}   "
+            )
+            self.progress.stream.flush()
+        now = time.perf_counter()
+        if now - self.last >= self.every:
+            self.last = now
+            loss = info["loss"]
+            fitting.write_json(
+                self.out / "result.json",
+                {
+                    "status": "running",
+                    "stage": k,
+                    "steps": info["step"],
+                    "loss": loss if math.isfinite(loss) else None,
+                    "values": info["values"],
+                    "elapsed": now - self.start,
+                },
+            )
+
+    def close(self):
+        if self.progress.enabled:
+            self.progress.stream.write("\n")
+            self.progress.stream.flush()
+
+
+def summary(result: fitting.FitResult) -> str:
+    """A few lines a person reads after a fit."""
+    lines = []
+    for name in result.parameters:
+        value, truth = result.values[name], result.truth[name]
+        unc = (result.uncertainty or {}).get(name)
+        text = f"{name} = {_short(value)}"
+        if unc is not None:
+            text += f" ± {_short(unc)}"
+        text += f"  (initial {_short(result.initial[name])}, truth {_short(truth)})"
+        lines.append(text)
+    status = "converged" if result.converged else f"did not converge: {result.message}"
+    lines.append(
+        f"{status}; {result.steps} steps, loss {result.loss:.3e}, {result.wall_time:.1f} s"
+    )
+    return "\n".join(lines)
+
+
+def _short(v) -> str:
+    if v is None:
+        return "n/a"
+    if isinstance(v, list):
+        return "[" + ", ".join(_short(x) for x in v) + "]"
+    return f"{v:.6g}"
+
+
+def run_fit(args, overrides) -> int:
+    """The `fit` command (see `cli.py`)."""
+    progress = Progress(args.quiet)
+    out = _output_dir(args.output)
+    with progress.step(f"loading {args.config}"):
+        spec = fitting.load_fit_config(args.config, overrides)
+    kw = {}
+    if args.solver is not None:
+        if args.solver not in fitting.SOLVERS:
+            raise ConfigError(
+                "--solver", f"expected one of {', '.join(fitting.SOLVERS)}", args.solver
+            )
+        kw["solver"] = args.solver
+    if args.max_steps is not None:
+        if args.max_steps < 1:
+            raise ConfigError("--max-steps", "expected a positive integer", args.max_steps)
+        kw["max_steps"] = args.max_steps
+    reporter = _Reporter(progress, out, spec, kw.get("max_steps", spec.max_steps))
+    try:
+        result = spec.run(callback=reporter, **kw)
+    finally:
+        reporter.close()
+    with progress.step(f"writing {out / 'result.json'} and fit.png"):
+        fitting.write_report(result, out)
+    if not args.quiet:
+        print(summary(result))
+    if result.interrupted:
+        print(f"spectralgrad: interrupted; wrote the fit so far to {out}", file=sys.stderr)
+        return 130
+    if not result.converged:
+        print(f"spectralgrad: the fit did not converge: {result.message}", file=sys.stderr)
+        return 3
+    return 0
