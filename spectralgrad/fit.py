@@ -304,15 +304,15 @@ def _resolve_free(free: Sequence[Free], scenes: Sequence[Scene]) -> _Layout:
         else:
             b = f.bounds
             if not isinstance(b, list | tuple) or len(b) != 2:
-                raise ConfigError(f"{where_path}: bounds", "expected [low, high]", b)
-            lo = _as_array(b[0], shape, f"{where_path}: bounds", "the low bound")
-            hi = _as_array(b[1], shape, f"{where_path}: bounds", "the high bound")
+                raise ConfigError(where_path, "bounds: expected [low, high]", b)
+            lo = _as_array(b[0], shape, where_path, "the low bound")
+            hi = _as_array(b[1], shape, where_path, "the high bound")
             if np.any(np.isnan(lo)) or np.any(np.isnan(hi)):
-                raise ConfigError(f"{where_path}: bounds", "must not be NaN", _fmt(b))
+                raise ConfigError(where_path, "bounds must not be NaN", _fmt(b))
             if np.any(lo >= hi):
                 raise ConfigError(
-                    f"{where_path}: bounds",
-                    "are empty (low must be below high)",
+                    where_path,
+                    "bounds are empty (low must be below high)",
                     [_fmt(lo), _fmt(hi)],
                 )
             bad_lo = (lo < dlo) | (domain.open_low & (lo <= dlo))
@@ -322,36 +322,36 @@ def _resolve_free(free: Sequence[Free], scenes: Sequence[Scene]) -> _Layout:
                 closing = ")" if domain.open_high else "]"
                 lim = f"{opening}{dlo:g}, {dhi:g}{closing}"
                 raise ConfigError(
-                    f"{where_path}: bounds",
-                    f"leave the physical range {lim} of {domain.what}",
+                    where_path,
+                    f"bounds leave the physical range {lim} of {domain.what}",
                     [_fmt(lo), _fmt(hi)],
                 )
         init = (
             values[0]
             if f.initial is None
-            else _as_array(f.initial, shape, f"{where_path}: initial", "the initial value")
+            else _as_array(f.initial, shape, where_path, "the initial value")
         )
         if not np.all(np.isfinite(init)):
-            raise ConfigError(f"{where_path}: initial", "must be finite", _fmt(init))
+            raise ConfigError(where_path, "initial value must be finite", _fmt(init))
         if np.any(init < lo) or np.any(init > hi):
             raise ConfigError(
-                f"{where_path}: initial",
-                f"is outside its bounds [{_fmt(lo)}, {_fmt(hi)}]",
+                where_path,
+                f"initial value is outside its bounds [{_fmt(lo)}, {_fmt(hi)}]",
                 _fmt(init),
             )
         closed_lo = np.isfinite(lo) & (init <= lo)
         closed_hi = np.isfinite(hi) & (init >= hi)
         if np.any(closed_lo | closed_hi):
             raise ConfigError(
-                f"{where_path}: initial",
-                f"must lie strictly inside its bounds [{_fmt(lo)}, {_fmt(hi)}] "
+                where_path,
+                f"initial value must lie strictly inside its bounds [{_fmt(lo)}, {_fmt(hi)}] "
                 "(a bound is reached only in the limit)",
                 _fmt(init),
             )
         truth = (
             values[0]
             if f.truth is None
-            else _as_array(f.truth, shape, f"{where_path}: truth", "the true value")
+            else _as_array(f.truth, shape, where_path, "the true value")
         )
         if f.tolerance is None:
             mag = np.where(
@@ -359,14 +359,10 @@ def _resolve_free(free: Sequence[Free], scenes: Sequence[Scene]) -> _Layout:
             )
             tol = 1e-3 * mag
         else:
-            tol = _as_array(f.tolerance, shape, f"{where_path}: tolerance", "the tolerance")
-        scale = (
-            None
-            if f.scale is None
-            else _as_array(f.scale, shape, f"{where_path}: scale", "the scale")
-        )
+            tol = _as_array(f.tolerance, shape, where_path, "the tolerance")
+        scale = None if f.scale is None else _as_array(f.scale, shape, where_path, "the scale")
         if scale is not None and not np.all((scale > 0) & np.isfinite(scale)):
-            raise ConfigError(f"{where_path}: scale", "must be positive", _fmt(scale))
+            raise ConfigError(where_path, "scale must be positive", _fmt(scale))
         slot = _Slot(f.path, path, index, tuple(shape), offset)
         offset += slot.size
         slots.append(slot)
