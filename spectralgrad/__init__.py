@@ -6,16 +6,38 @@ The public API:
 - `render(scene, params=None)` -> (H, W, 3) linear sRGB;
 - `replace(params, "dotted.path", value)` -> new params;
 - `make_renderer(scene)` -> a jit-compiled `params -> image`;
-- `ConfigError`, raised for every problem with the input.
+- `ConfigError`, raised for every problem with the input;
+- `fit(scene, targets, free=[...], solver=...)` -> `FitResult`, with `Free`,
+  `Target`, `Stage`, `Noise`, `load_fit_config` and `write_report`.
 """
 
 from .errors import ConfigError
+from .fit import (
+    FitResult,
+    FitSpec,
+    Free,
+    Noise,
+    Stage,
+    Target,
+    fit,
+    load_fit_config,
+    write_report,
+)
 from .renderer import lightmap_pass, make_renderer, render, render_image
 from .scene import Scene, Structure, describe, get_by_path, load_scene, replace
 from .spectrum import WavelengthGrid
 
 __all__ = [
     "ConfigError",
+    "FitResult",
+    "FitSpec",
+    "Free",
+    "Noise",
+    "Stage",
+    "Target",
+    "fit",
+    "load_fit_config",
+    "write_report",
     "Scene",
     "Structure",
     "WavelengthGrid",
