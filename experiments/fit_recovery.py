@@ -27,7 +27,7 @@ import time
 
 import numpy as np
 
-from spectralgrad import fit as fitting
+from spectralgrad import fitting
 from spectralgrad.errors import ConfigError
 from spectralgrad.scene import parse_assignment
 

@@ -12,7 +12,7 @@ The public API:
 """
 
 from .errors import ConfigError
-from .fit import (
+from .fitting import (
     FitResult,
     FitSpec,
     Free,

@@ -10,7 +10,7 @@ import pathlib
 import sys
 import time
 
-from . import fit as fitting
+from . import fitting
 from .errors import ConfigError
 from .progress import Progress
 

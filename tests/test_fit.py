@@ -20,8 +20,7 @@ import pytest
 from PIL import Image
 
 import spectralgrad as sg
-from spectralgrad import cli, observer, transforms
-from spectralgrad import fit as fitting
+from spectralgrad import cli, fitting, observer, transforms
 from spectralgrad import io as sgio
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
