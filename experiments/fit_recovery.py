@@ -11,9 +11,9 @@ run, then per stage list: the success rate, the median and worst error of each
 parameter over the successes, and the times (the first fit includes
 compilation; the others reuse it). `--json FILE` also writes the numbers.
 
-Stage lists: comma-separated stages, each `pixel`, `cumsum:AXIS` (x, y, both)
-or `blur:SIGMA` (pixels); e.g. `blur:4,blur:1,pixel`. Without `--stages`, the
-config's own stages run.
+Stage lists: comma-separated stages, each `pixel`, `cumsum:AXIS` (x, y, both,
+or xy for the integral image) or `blur:SIGMA` (pixels); e.g.
+`blur:4,blur:1,pixel`. Without `--stages`, the config's own stages run.
 """
 
 from __future__ import annotations

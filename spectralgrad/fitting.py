@@ -126,7 +126,8 @@ class Target:
 class Stage:
     """One residual of a fit (see the module docstring).
 
-    - `residual`: `"pixel"`, `"cumsum"` (with `axis` `"x"`, `"y"` or `"both"`) or
+    - `residual`: `"pixel"`, `"cumsum"` (with `axis` `"x"`, `"y"`, `"both"` (the
+      two concatenated) or `"xy"` (along x, then y: the integral image)) or
       `"blur"` (with `sigma` in pixels).
     - `max_steps`: this stage's step limit (default the fit's).
     """
@@ -161,8 +162,8 @@ def _check_stage(stage: Stage, where: str) -> Stage:
             f"expected one of {', '.join(RESIDUALS)}{suggest(str(stage.residual), RESIDUALS)}",
             stage.residual,
         )
-    if stage.residual == "cumsum" and stage.axis not in ("x", "y", "both"):
-        raise ConfigError(f"{where}.axis", "expected x, y or both", stage.axis)
+    if stage.residual == "cumsum" and stage.axis not in ("x", "y", "both", "xy"):
+        raise ConfigError(f"{where}.axis", "expected x, y, both or xy", stage.axis)
     if stage.residual == "blur" and not (
         isinstance(stage.sigma, int | float) and math.isfinite(stage.sigma) and stage.sigma > 0
     ):
@@ -421,6 +422,10 @@ def apply_stage(stage: Stage, images):
         bh = jnp.asarray(_blur_matrix(h, stage.sigma), images.dtype)
         bw = jnp.asarray(_blur_matrix(w, stage.sigma), images.dtype)
         return jnp.einsum("ij,...jkc,lk->...ilc", bh, images, bw)
+    if stage.axis == "xy":  # the integral image: a 2-D cumulative distribution
+        return jnp.cumsum(jnp.cumsum(images, axis=-2), axis=-3).reshape(
+            images.shape[:-3] + (-1,)
+        ) / (w * h)
     parts = []
     if stage.axis in ("x", "both"):
         parts.append(jnp.cumsum(images, axis=-2) / w)

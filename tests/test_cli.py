@@ -146,4 +146,7 @@ def test_shipped_configs_load():
     import spectralgrad as sg
 
     for path in sorted((REPO / "configs").glob("*.toml")):
-        sg.load_scene(path)
+        if path.name.startswith("fit_"):  # a fit config names its scene
+            sg.load_fit_config(path)
+        else:
+            sg.load_scene(path)

@@ -79,6 +79,9 @@ def test_residual_stages_are_the_documented_linear_maps():
     np.testing.assert_allclose(cx[:, :, -1], img.sum(axis=2) / 7)
     both = fitting.apply_stage(fitting.Stage("cumsum", axis="both"), img)
     assert both.shape == (2, 2 * 5 * 7 * 3)
+    xy = fitting.apply_stage(fitting.Stage("cumsum", axis="xy"), img).reshape(2, 5, 7, 3)
+    np.testing.assert_allclose(xy[:, -1, -1], img.sum(axis=(1, 2)) / 35)
+    np.testing.assert_allclose(xy[:, 1, 2], img[:, :2, :3].sum(axis=(1, 2)) / 35)
     blurred = fitting.apply_stage(fitting.Stage("blur", sigma=1.5), jnp.ones((1, 5, 7, 3)))
     np.testing.assert_allclose(blurred, 1.0)  # rows of the blur sum to one
 
