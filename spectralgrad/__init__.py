@@ -7,10 +7,23 @@ The public API:
 - `replace(params, "dotted.path", value)` -> new params;
 - `make_renderer(scene)` -> a jit-compiled `params -> image`;
 - `trace_paths(scene)` -> every beam ray's events (what `spectralgrad trace` writes);
-- `ConfigError`, raised for every problem with the input.
+- `ConfigError`, raised for every problem with the input;
+- `fit(scene, targets, free=[...], solver=...)` -> `FitResult`, with `Free`,
+  `Target`, `Stage`, `Noise`, `load_fit_config` and `write_report`.
 """
 
 from .errors import ConfigError
+from .fitting import (
+    FitResult,
+    FitSpec,
+    Free,
+    Noise,
+    Stage,
+    Target,
+    fit,
+    load_fit_config,
+    write_report,
+)
 from .renderer import lightmap_pass, make_renderer, render, render_image
 from .scene import Scene, Structure, describe, get_by_path, load_scene, replace
 from .spectrum import WavelengthGrid
@@ -18,6 +31,15 @@ from .trace import trace_paths
 
 __all__ = [
     "ConfigError",
+    "FitResult",
+    "FitSpec",
+    "Free",
+    "Noise",
+    "Stage",
+    "Target",
+    "fit",
+    "load_fit_config",
+    "write_report",
     "Scene",
     "Structure",
     "WavelengthGrid",
