@@ -56,3 +56,13 @@ def test_bench_accel_small(capsys):
     )
     out = capsys.readouterr().out
     assert "0.00e+00" in out  # brute force and clusters give the same image
+
+
+@pytest.mark.slow
+def test_stability_quick(tmp_path):
+    rows = load("stability").main(["--quick", "--out", str(tmp_path)])
+    assert len(rows) == 2
+    for r in rows:  # the critical angle, just below and just above
+        assert r["image_nonfinite"] == 0 and r["grad_nonfinite"] == 0
+        assert r["f32_rel_error"] < 1e-3
+        assert r["image_mean"] > 0
