@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import geometry, observer, schema
+from . import fluorescence, geometry, observer, schema
 from .errors import ConfigError, suggest
 from .spectrum import SpectrumSpec, WavelengthGrid, evaluate_spectrum, parse_spectrum
 
@@ -64,6 +64,9 @@ class Structure:
     triangle_count: int
     texel_count: int
     spectra: tuple[tuple[str, SpectrumSpec], ...]
+    # Per material: "" (not fluorescent), "gaussian" (low rank) or "dense" (measured).
+    material_fluorescence: tuple[str, ...] = ()
+    grid_note: str = ""
 
     @property
     def light_count(self) -> int:
@@ -76,6 +79,10 @@ class Structure:
     @property
     def any_smooth(self) -> bool:
         return any(self.object_smooth)
+
+    @property
+    def fluorescent_materials(self) -> tuple[str, ...]:
+        return tuple(m for m, f in zip(self.material_names, self.material_fluorescence) if f)
 
     def spectrum_spec(self, path: str) -> SpectrumSpec:
         return dict(self.spectra)[path]
@@ -101,9 +108,20 @@ class Structure:
             ),
             ("camera", True, f"{self.width}x{self.height}, {self.supersampling**2} rays/pixel"),
             ("beam pass (dispersion)", False, "no dielectric material and no beam source"),
-            ("fluorescence", False, "no fluorescent material"),
+            self._fluorescence_pass(),
         ]
         return out
+
+    def _fluorescence_pass(self) -> tuple[str, bool, str]:
+        kinds = dict(zip(self.material_names, self.material_fluorescence))
+        if not self.fluorescent_materials:
+            return ("fluorescence", False, "no fluorescent material")
+        parts = []
+        for label, kind in (("low rank, O(N)", "gaussian"), ("measured matrix", "dense")):
+            names = [m for m in self.fluorescent_materials if kinds[m] == kind]
+            if names:
+                parts.append(f"{', '.join(names)} ({label})")
+        return ("fluorescence", True, "; ".join(parts) + ", folded once per parameter change")
 
 
 @dataclass(eq=False)
@@ -268,7 +286,7 @@ def _validate(config: dict) -> dict:
                 checked["scale"] = 10.0
             out[name][item] = checked
     w = out["wavelengths"]
-    if w["end"] <= w["start"]:
+    if w["start"] != "auto" and w["end"] <= w["start"]:
         raise ConfigError(
             "wavelengths.end", f"must be above wavelengths.start ({w['start']:g})", w["end"]
         )
@@ -318,8 +336,13 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
     if cfg["render"]["precision"] == "float64":
         jax.config.update("jax_enable_x64", True)
     dtype = np.dtype(cfg["render"]["precision"])
-    w = cfg["wavelengths"]
-    grid = WavelengthGrid(w["start"], w["end"], w["bins"])
+    fluorescent = [m for m, mat in cfg["materials"].items() if mat["fluorescence"] is not None]
+    sources = [("ambient.spectrum", cfg["ambient"]["spectrum"], cfg["ambient"]["intensity"])]
+    sources += [
+        (f"lights.{n}.spectrum", light["spectrum"], light["intensity"])
+        for n, light in cfg["lights"].items()
+    ]
+    grid, grid_note = fluorescence.choose_grid(cfg["wavelengths"], sources, fluorescent, base_dir)
 
     params: dict[str, Any] = {}
     spectra: list[tuple[str, SpectrumSpec]] = []
@@ -353,6 +376,9 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
             if mat[term] is not None:
                 entry[term] = spectrum(mat[term], f"materials.{name}.{term}")
         entry["shininess"] = vec(mat["shininess"])
+        fluo = mat["fluorescence"]
+        if fluo is not None and "file" not in fluo:
+            entry["fluorescence"] = {k: vec(fluo[k]) for k in fluorescence.GAUSSIAN_KEYS}
         params["materials"][name] = entry
 
     # Geometry: local triangles per object, in canonical vertex order.
@@ -419,6 +445,11 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
         "edges": grid.edges.astype(dtype),
         "xyz_to_rgb": np.asarray(observer.XYZ_TO_LINEAR_SRGB, dtype),
     }
+    for name, mat in cfg["materials"].items():
+        if mat["fluorescence"] is not None and "file" in mat["fluorescence"]:
+            measured = fluorescence.read_matrix_csv(base_dir / mat["fluorescence"]["file"])
+            matrix = fluorescence.resample_matrix(*measured, grid)
+            data[f"reradiation.{name}"] = matrix.astype(dtype)
     structure = Structure(
         grid=grid,
         width=r["width"],
@@ -439,11 +470,19 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
         triangle_count=int(len(local_tris)),
         texel_count=int(layout.count),
         spectra=tuple(spectra),
+        material_fluorescence=tuple(
+            ""
+            if mat["fluorescence"] is None
+            else ("dense" if "file" in mat["fluorescence"] else "gaussian")
+            for mat in cfg["materials"].values()
+        ),
+        grid_note=grid_note,
     )
     params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), params)
     data = {k: jnp.asarray(v) for k, v in data.items()}
     scene = Scene(structure, data, params, cfg, base_dir, tuple(surfaces))
     _check_reflectances(scene)
+    _check_measured_fluorescence(scene)
     return scene
 
 
@@ -469,6 +508,28 @@ def _check_reflectances(scene: Scene) -> None:
                 )
 
 
+def _check_measured_fluorescence(scene: Scene) -> None:
+    """A measured matrix plus the reflectance may not return more photons than arrive."""
+    s = scene.structure
+    for name, kind in zip(s.material_names, s.material_fluorescence):
+        if kind != "dense":
+            continue
+        path = f"materials.{name}.diffuse"
+        kd = np.asarray(
+            evaluate_spectrum(s.spectrum_spec(path), get_by_path(scene.params, path), s.grid.edges)
+        )
+        emitted = fluorescence.photon_fractions(scene.data[f"reradiation.{name}"], s.grid.edges)
+        total = kd + emitted
+        if total.max() > 1 + 1e-6:
+            j = int(np.argmax(total))
+            raise ConfigError(
+                f"materials.{name}.fluorescence.file",
+                f"reflects and emits more photons than it receives at {s.grid.centres[j]:g} nm "
+                f"(diffuse {kd[j]:.4g} + emitted {emitted[j]:.4g} > 1)",
+                scene.config["materials"][name]["fluorescence"]["file"],
+            )
+
+
 def estimated_peak_bytes(structure: Structure) -> int:
     """A rough upper estimate of peak memory of one render (for `info`)."""
     item = np.dtype(structure.dtype).itemsize
@@ -492,7 +553,7 @@ def describe(scene: Scene) -> str:
         f"({', '.join(s.object_names)})",
         f"texels: {s.texel_count}",
         f"wavelength bins: {g.bins} ({g.start:g}-{g.end:g} nm, {(g.end - g.start) / g.bins:g} nm"
-        " each)",
+        " each)" + (f"; {s.grid_note}" if s.grid_note else ""),
         f"lights: {s.light_count}"
         + (
             " (" + ", ".join(f"{n}: {k}" for n, k in zip(s.light_names, s.light_kinds)) + ")"

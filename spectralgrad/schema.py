@@ -12,7 +12,16 @@ from typing import Any
 
 from .errors import ConfigError, suggest
 
-__all__ = ["Field", "SECTIONS", "NAMED_SECTIONS", "check_section", "check_number", "reference"]
+__all__ = [
+    "Field",
+    "SECTIONS",
+    "NAMED_SECTIONS",
+    "SUBTABLES",
+    "check_section",
+    "check_subtable",
+    "check_number",
+    "reference",
+]
 
 _NO_DEFAULT = object()
 
@@ -22,7 +31,9 @@ class Field:
     """One key of a config table.
 
     - `kind`: "float", "int", "bool", "str", "vec3", "scale" (a float or a vec3),
-      "spectrum", "table" (a table of strings), or "choice".
+      "spectrum", "table" (a table of strings), "choice", "auto_float" (a float
+      or the string "auto"), or "subtable" (a table checked against
+      `SUBTABLES[sub]`).
     - `low`/`high`: bounds; `open_low`/`open_high` make them strict.
     - `choices`: the allowed strings for "choice".
     """
@@ -37,6 +48,7 @@ class Field:
     open_high: bool = False
     choices: tuple[str, ...] = ()
     only_for: tuple[str, ...] = ()  # object/light types this key applies to
+    sub: str = ""  # for "subtable": its key in SUBTABLES
 
     @property
     def required(self) -> bool:
@@ -67,6 +79,14 @@ def _check_value(value: Any, where: str, field: Field) -> Any:
     kind = field.kind
     if kind == "float":
         return float(check_number(value, where, field))
+    if kind == "auto_float":
+        if value == "auto":
+            return value
+        if isinstance(value, str):
+            raise ConfigError(where, 'expected a number or "auto"', value)
+        return float(check_number(value, where, field))
+    if kind == "subtable":
+        return check_subtable(value, where, field.sub)
     if kind == "int":
         return int(check_number(value, where, field, integer=True))
     if kind == "bool":
@@ -134,9 +154,24 @@ def check_section(
 
 
 WAVELENGTHS = {
-    "start": Field("float", 360.0, "lower edge of the first bin", "nm", low=200.0, high=2000.0),
+    "start": Field(
+        "auto_float",
+        "auto",
+        'lower edge of the first bin; "auto": 360, or 300 (bins of the same width added) '
+        "when a material fluoresces and a source emits below 360 nm",
+        "nm",
+        low=200.0,
+        high=2000.0,
+    ),
     "end": Field("float", 780.0, "upper edge of the last bin", "nm", low=200.0, high=2000.0),
-    "bins": Field("int", 42, "number of wavelength bins", "", low=1, high=4096),
+    "bins": Field(
+        "int",
+        42,
+        'number of wavelength bins (from 360 nm when start is "auto")',
+        "",
+        low=1,
+        high=4096,
+    ),
 }
 
 RENDER = {
@@ -213,6 +248,47 @@ MATERIAL = {
     "ambient": Field("spectrum", None, "ambient reflectance Ka (default: the diffuse one)"),
     "specular": Field("spectrum", None, "specular reflectance Ks (default: none)"),
     "shininess": Field("float", 32.0, "Phong exponent n", "", low=0.0, high=1e5, open_low=True),
+    "fluorescence": Field(
+        "subtable",
+        None,
+        "a fluorescent material: table [materials.NAME.fluorescence] (below)",
+        sub="fluorescence",
+    ),
+}
+
+_CENTRE = {"unit": "nm", "low": 200.0, "high": 2000.0}
+_WIDTH = {"unit": "nm", "low": 0.0, "high": 1000.0, "open_low": True}
+_FRACTION = {"low": 0.0, "high": 1.0}
+FLUORESCENCE = {
+    "excitation_center": Field(
+        "float", _NO_DEFAULT, "centre of the absorption band", only_for=("gaussian",), **_CENTRE
+    ),
+    "excitation_width": Field(
+        "float", 20.0, "standard deviation of the absorption band", only_for=("gaussian",), **_WIDTH
+    ),
+    "absorption": Field(
+        "float", 1.0, "fraction absorbed at the band's centre", only_for=("gaussian",), **_FRACTION
+    ),
+    "emission_center": Field(
+        "float", _NO_DEFAULT, "centre of the emission band", only_for=("gaussian",), **_CENTRE
+    ),
+    "emission_width": Field(
+        "float", 20.0, "standard deviation of the emission band", only_for=("gaussian",), **_WIDTH
+    ),
+    "yield": Field(
+        "float",
+        1.0,
+        "quantum yield: photons emitted per photon absorbed",
+        only_for=("gaussian",),
+        **_FRACTION,
+    ),
+    "file": Field(
+        "str",
+        _NO_DEFAULT,
+        "measured excitation x emission matrix (CSV, 1/nm), relative to the config; "
+        "instead of the Gaussian keys",
+        only_for=("file",),
+    ),
 }
 
 OBJECT_TYPES = ("room", "cube", "tetrahedron", "prism", "quad", "mesh")
@@ -262,13 +338,34 @@ NAMED_SECTIONS: dict[str, dict[str, Field]] = {
     "materials": MATERIAL,
     "objects": OBJECT,
 }
+# Tables inside a named table's table, e.g. [materials.NAME.fluorescence].
+SUBTABLES: dict[str, tuple[str, dict[str, Field]]] = {
+    "fluorescence": ("materials.NAME.fluorescence", FLUORESCENCE),
+}
+
+
+def check_subtable(table: Any, where: str, sub: str) -> dict[str, Any]:
+    """Validate a sub-table (`SUBTABLES[sub]`); its kind is "file" if it names a file."""
+    fields = SUBTABLES[sub][1]
+    if not isinstance(table, dict):
+        raise ConfigError(where, "expected a table", table)
+    if sub == "fluorescence" and "file" in table:
+        for key in table:
+            if key != "file" and key in fields:
+                raise ConfigError(
+                    f"{where}.{key}", "a measured matrix (file) takes no Gaussian parameters"
+                )
+        return check_section(table, where, fields, "file")
+    return check_section(table, where, fields, "gaussian")
 
 
 def reference() -> str:
     """The config reference as Markdown tables (for the README)."""
     lines = []
-    for name, fields in list(SECTIONS.items()) + list(NAMED_SECTIONS.items()):
-        header = f"[{name}.NAME]" if name in NAMED_SECTIONS else f"[{name}]"
+    tables = [(f"[{n}]", f) for n, f in SECTIONS.items()]
+    tables += [(f"[{n}.NAME]", f) for n, f in NAMED_SECTIONS.items()]
+    tables += [(f"[{path}]", f) for path, f in SUBTABLES.values()]
+    for header, fields in tables:
         lines += [
             f"#### `{header}`",
             "",
