@@ -146,11 +146,14 @@ def gaussian_reradiation(params: Mapping[str, Any], edges) -> Reradiation:
     peak = jnp.clip(params["absorption"], 0.0, 1.0)
     quantum_yield = jnp.clip(params["yield"], 0.0, 1.0)
     a = gaussian_bins(params["excitation_center"], params["excitation_width"], 1.0, edges)
-    a = peak * jnp.clip(a, 0.0, 1.0)
+    remain = 1.0 - peak * jnp.clip(a, 0.0, 1.0)
+    # What is absorbed is exactly what the reflectance loses (1 - remain, rounded
+    # once), so the photon budget holds to the last bit.
+    absorbed = 1.0 - remain
     mass = _gaussian_mass(params["emission_center"], params["emission_width"], edges)
     return Reradiation(
-        remain=1.0 - a,
-        excite=quantum_yield * a * lam * delta,
+        remain=remain,
+        excite=quantum_yield * absorbed * lam * delta,
         emit=mass / (delta * lam),
     )
 
