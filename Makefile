@@ -16,6 +16,8 @@ $(STAMP): requirements.lock pyproject.toml
 
 demo: $(STAMP)
 	$(BIN)/spectralgrad render configs/room.toml -o out/room.png
+	$(BIN)/spectralgrad render configs/fluorescence.toml -o out/fluorescence.png
+	$(BIN)/spectralgrad render configs/uv_paper.toml -o out/uv_paper.png
 
 test: $(STAMP)
 	$(BIN)/python -m pytest

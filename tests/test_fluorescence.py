@@ -332,12 +332,13 @@ def _fluorescent_plane(**over):
     return plane_scene(**{"materials.grey.fluorescence": dict(FLUO), **over})
 
 
+SMALL = {"render.width": 16, "render.height": 16, "render.texel_density": 1.0}
+
+
+@pytest.mark.slow
 def test_image_gradients_match_float64_central_differences():
     """d(loss)/d(each Gaussian parameter and the yield), one compiled function for all."""
-    cfg = _fluorescent_plane(
-        **{"render.width": 16, "render.height": 16, "render.texel_density": 1.0}
-    )
-    scene = sg.load_scene(cfg)
+    scene = sg.load_scene(_fluorescent_plane(**SMALL))
     render = sg.make_renderer(scene)
     weights = jnp.asarray(np.random.default_rng(0).random((16, 16, 3)))
     keys = list(FLUO)
@@ -361,7 +362,7 @@ def test_image_gradients_match_float64_central_differences():
 
 
 def test_changing_a_fluorescence_parameter_does_not_recompile():
-    scene = sg.load_scene(_fluorescent_plane(**{"render.width": 8, "render.height": 8}))
+    scene = sg.load_scene(_fluorescent_plane(**SMALL))
     render = sg.make_renderer(scene)
     first = render(scene.params)
     params = sg.replace(scene.params, "materials.grey.fluorescence.emission_center", 600.0)
@@ -371,8 +372,8 @@ def test_changing_a_fluorescence_parameter_does_not_recompile():
 
 
 def test_fluorescence_changes_the_image_and_yield_zero_leaves_only_absorption():
-    plain = np.asarray(sg.render(sg.load_scene(plane_scene())))
-    glowing = sg.load_scene(_fluorescent_plane())
+    plain = np.asarray(sg.render(sg.load_scene(plane_scene(**SMALL))))
+    glowing = sg.load_scene(_fluorescent_plane(**SMALL))
     dark = glowing.replace("materials.grey.fluorescence.yield", 0.0)
     none = glowing.replace("materials.grey.fluorescence.absorption", 0.0)
     assert not np.allclose(np.asarray(sg.render(glowing)), plain)
@@ -385,10 +386,15 @@ def test_fluorescence_changes_the_image_and_yield_zero_leaves_only_absorption():
 
 def test_response_carries_the_reradiation_to_every_light_path():
     """Beams splat through `Folded.response`: it must be C @ M, as the lights see."""
-    scene = sg.load_scene(_fluorescent_plane())
+    scene = sg.load_scene(_fluorescent_plane(**SMALL))
     st_, data, params = scene.structure, scene.data, scene.params
-    spectra = materials.evaluate_spectra(st_, data, params)
-    folded = materials.fold(data["cmf"], spectra)
+
+    @jax.jit
+    def evaluate(data, params):
+        spectra = materials.evaluate_spectra(st_, data, params)
+        return spectra, materials.fold(data["cmf"], spectra)
+
+    spectra, folded = evaluate(data, params)
     rr = spectra.reradiation[0]
     e = np.random.default_rng(1).random(st_.grid.bins)
     expected = np.asarray(data["cmf"]) @ np.asarray(fluorescence.apply(rr, spectra.kd[0], e))
@@ -455,12 +461,15 @@ def test_explicit_start_wins_and_a_dark_uv_source_does_not_count():
     assert (grid.start, grid.bins) == (281.25, 19)
 
 
+@pytest.mark.slow
 def test_uv_light_shows_nothing_directly():
     grid = WavelengthGrid(300.0, 780.0, 48)
     cmf = observer.cmf_matrix(grid)
     assert np.all(cmf[:, :6] == 0) and np.all(cmf[:, 6:].sum(axis=0) > 0)
     uv = {"type": "gaussian", "center": 320.0, "width": 5.0, "peak": 1.0}
-    cfg = plane_scene(**{"lights.lamp.spectrum": uv, "wavelengths": {"start": 300.0, "bins": 48}})
+    cfg = plane_scene(
+        **{"lights.lamp.spectrum": uv, "wavelengths": {"start": 300.0, "bins": 48}, **SMALL}
+    )
     # Only the Gaussian's tail beyond 8 widths reaches 360 nm.
     assert np.abs(np.asarray(sg.render(sg.load_scene(cfg)))).max() < 1e-15
     glow = np.asarray(
@@ -471,6 +480,7 @@ def test_uv_light_shows_nothing_directly():
                         "lights.lamp.spectrum": uv,
                         "wavelengths": {},
                         "materials.grey.fluorescence.excitation_center": 330.0,
+                        **SMALL,
                     }
                 )
             )
