@@ -403,5 +403,6 @@ def choose_grid(
             f"visible only: bins of {width:g} nm are too wide to extend into the UV",
         )
     low = VISIBLE_START - extra * width
-    note = f"extended to {low:g} nm: {', '.join(emitters)} emits below 360 nm"
+    verb = "emits" if len(emitters) == 1 else "emit"
+    note = f"extended to {low:g} nm: {', '.join(emitters)} {verb} below 360 nm"
     return WavelengthGrid(low, end, bins + extra), note

@@ -562,4 +562,4 @@ def test_info_shows_the_fluorescence_pass_and_the_grid(capsys):
     assert main(["info", str(config)]) == 0
     out = capsys.readouterr().out
     assert "run   fluorescence: brightened (low rank, O(N))" in out
-    assert "(300-780 nm" in out and "emits below 360 nm" in out
+    assert "(300-780 nm" in out and "lights.blacklight.spectrum emit below 360 nm" in out
