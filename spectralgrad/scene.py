@@ -25,7 +25,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import fluorescence, geometry, observer, schema
+from . import accel, dielectric, fluorescence, geometry, observer, schema
+from .beams import OpticsStructure, beam_params
 from .errors import ConfigError, suggest
 from .spectrum import SpectrumSpec, WavelengthGrid, evaluate_spectrum, parse_spectrum
 
@@ -52,6 +53,7 @@ class Structure:
     shadows: bool
     dtype: str
     chunk: int
+    accelerate: bool
     ray_eps: float
     light_names: tuple[str, ...]
     light_kinds: tuple[str, ...]
@@ -64,6 +66,7 @@ class Structure:
     triangle_count: int
     texel_count: int
     spectra: tuple[tuple[str, SpectrumSpec], ...]
+    optics: OpticsStructure = OpticsStructure()  # dielectrics and beams
     # Per material: "" (not fluorescent), "gaussian" (low rank) or "dense" (measured).
     material_fluorescence: tuple[str, ...] = ()
     grid_note: str = ""
@@ -107,7 +110,7 @@ class Structure:
                 else ("no light" if lights == 0 else "per pixel"),
             ),
             ("camera", True, f"{self.width}x{self.height}, {self.supersampling**2} rays/pixel"),
-            ("beam pass (dispersion)", False, "no dielectric material and no beam source"),
+            self.optics.pass_line(self.grid.bins),
             self._fluorescence_pass(),
         ]
         return out
@@ -313,6 +316,20 @@ def _validate(config: dict) -> dict:
     for lname, light in out["lights"].items():
         if light["type"] == "directional" and np.linalg.norm(light["direction"]) == 0:
             raise ConfigError(f"lights.{lname}.direction", "must not be zero", light["direction"])
+    for bname, beam in out["beams"].items():
+        axis = np.subtract(beam["target"], beam["position"])
+        if np.linalg.norm(axis) == 0:
+            raise ConfigError(
+                f"beams.{bname}.target", "must differ from the position", axis.tolist()
+            )
+        if beam["pattern"] == "fan" and np.linalg.norm(
+            np.cross(axis, beam["spread_direction"])
+        ) <= (1e-9 * np.linalg.norm(axis) * np.linalg.norm(beam["spread_direction"])):
+            raise ConfigError(
+                f"beams.{bname}.spread_direction",
+                "must not be parallel to the beam's axis (target - position)",
+                beam["spread_direction"],
+            )
     return out
 
 
@@ -336,11 +353,14 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
     if cfg["render"]["precision"] == "float64":
         jax.config.update("jax_enable_x64", True)
     dtype = np.dtype(cfg["render"]["precision"])
-    fluorescent = [m for m, mat in cfg["materials"].items() if mat["fluorescence"] is not None]
+    fluorescent = [m for m, mat in cfg["materials"].items() if mat.get("fluorescence")]
     sources = [("ambient.spectrum", cfg["ambient"]["spectrum"], cfg["ambient"]["intensity"])]
     sources += [
         (f"lights.{n}.spectrum", light["spectrum"], light["intensity"])
         for n, light in cfg["lights"].items()
+    ]
+    sources += [
+        (f"beams.{n}.spectrum", beam["spectrum"], beam["power"]) for n, beam in cfg["beams"].items()
     ]
     grid, grid_note = fluorescence.choose_grid(cfg["wavelengths"], sources, fluorescent, base_dir)
 
@@ -376,10 +396,18 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
             if mat[term] is not None:
                 entry[term] = spectrum(mat[term], f"materials.{name}.{term}")
         entry["shininess"] = vec(mat["shininess"])
-        fluo = mat["fluorescence"]
+        if mat["type"] == "dielectric":
+            entry.update(dielectric.material_params(mat, f"materials.{name}"))
+            dielectric.check_index(mat["index_model"], entry, f"materials.{name}", grid.edges)
+        fluo = mat.get("fluorescence")
         if fluo is not None and "file" not in fluo:
             entry["fluorescence"] = {k: vec(fluo[k]) for k in fluorescence.GAUSSIAN_KEYS}
         params["materials"][name] = entry
+    params["beams"] = {}
+    for name, beam in cfg["beams"].items():
+        params["beams"][name] = beam_params(beam) | {
+            "spectrum": spectrum(beam["spectrum"], f"beams.{name}.spectrum")
+        }
 
     # Geometry: local triangles per object, in canonical vertex order.
     material_index = {m: i for i, m in enumerate(cfg["materials"])}
@@ -432,6 +460,9 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
     extent = float(np.linalg.norm(np.ptp(world_tris.reshape(-1, 3), axis=0)))
     extent = max(extent, float(np.max(np.abs(world_tris))), 1e-30)
 
+    accelerate = r["acceleration"] == "clusters" or (
+        r["acceleration"] == "auto" and len(world_tris) >= accel.ACCELERATE_ABOVE
+    )
     data = {
         "local_tris": local_tris.astype(dtype),
         "local_normals": np.concatenate(normals).astype(dtype),
@@ -445,8 +476,10 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
         "edges": grid.edges.astype(dtype),
         "xyz_to_rgb": np.asarray(observer.XYZ_TO_LINEAR_SRGB, dtype),
     }
+    if accelerate:
+        data["clusters"] = accel.build_clusters(world_tris)
     for name, mat in cfg["materials"].items():
-        if mat["fluorescence"] is not None and "file" in mat["fluorescence"]:
+        if mat.get("fluorescence") and "file" in mat["fluorescence"]:
             measured = fluorescence.read_matrix_csv(base_dir / mat["fluorescence"]["file"])
             matrix = fluorescence.resample_matrix(*measured, grid)
             data[f"reradiation.{name}"] = matrix.astype(dtype)
@@ -457,7 +490,8 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
         supersampling=r["supersampling"],
         shadows=r["shadows"],
         dtype=r["precision"],
-        chunk=r["chunk"],
+        chunk=-(-r["chunk"] // accel.PACKET_SIZE) * accel.PACKET_SIZE,
+        accelerate=accelerate,
         ray_eps=1e-5 * extent if dtype == np.float64 else 1e-4 * extent,
         light_names=tuple(cfg["lights"]),
         light_kinds=tuple(light["type"] for light in cfg["lights"].values()),
@@ -470,9 +504,24 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
         triangle_count=int(len(local_tris)),
         texel_count=int(layout.count),
         spectra=tuple(spectra),
+        optics=OpticsStructure(
+            index_models=tuple(
+                m["index_model"] if m["type"] == "dielectric" else None
+                for m in cfg["materials"].values()
+            ),
+            fresnel=tuple(m.get("fresnel", True) for m in cfg["materials"].values()),
+            beam_names=tuple(cfg["beams"]),
+            beam_patterns=tuple(b["pattern"] for b in cfg["beams"].values()),
+            beam_rays=tuple(b["rays"] for b in cfg["beams"].values()),
+            beam_bounces=tuple(b["bounces"] for b in cfg["beams"].values()),
+            beam_samples=tuple(b["wavelength_samples"] for b in cfg["beams"].values()),
+            beam_sigma=tuple(b["splat_sigma"] for b in cfg["beams"].values()),
+            beam_median=tuple(b["median_filter"] for b in cfg["beams"].values()),
+            glass_bounces=r["glass_bounces"],
+        ),
         material_fluorescence=tuple(
             ""
-            if mat["fluorescence"] is None
+            if not mat.get("fluorescence")
             else ("dense" if "file" in mat["fluorescence"] else "gaussian")
             for mat in cfg["materials"].values()
         ),
@@ -562,6 +611,12 @@ def describe(scene: Scene) -> str:
         ),
         f"materials: {len(s.material_names)} ({', '.join(s.material_names)})",
         f"image: {s.width}x{s.height}, supersampling {s.supersampling}, {s.dtype}",
+        "ray queries: "
+        + (
+            f"cluster culling ({accel.CLUSTER_SIZE} triangles per cluster)"
+            if s.accelerate
+            else "brute force"
+        ),
         "passes:",
     ]
     for name, runs, why in s.passes():

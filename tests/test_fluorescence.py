@@ -100,14 +100,14 @@ def _reference_xyz(p, source) -> np.ndarray:
     return out @ _CMF_1NM / _Y_SUM
 
 
-def _patch_scene(ambient_spectrum, bins: int):
+def _patch_scene(ambient_spectrum, bins: int, start="auto"):
     materials_cfg, objects = {}, {}
     for i, (name, p) in enumerate(PATCHES.items()):
         fluo = {k: v for k, v in p.items() if k != "diffuse"}
         materials_cfg[name] = {"diffuse": p["diffuse"], "fluorescence": fluo}
         objects[name] = {"type": "quad", "position": [(i - 1) * 1.2, 0.0, 0.0], "material": name}
     return {
-        "wavelengths": {"bins": bins},
+        "wavelengths": {"start": start, "bins": bins},
         "render": {
             "width": 60,
             "height": 20,
@@ -149,16 +149,15 @@ def _delta_e(ours, ref):
 # colour under a line at 10 nm bins is off by about 0.2 (the CMFs' bin average
 # against their value at the line), and mixtures of a saturated reflected line
 # with its emission amplify that. So the lines are checked at 5 nm bins (96 from
-# 300 nm), each at the centre of its bin; the broadband source at the default grid.
+# 300 nm: one structure, compiled once), each at the centre of its bin; the
+# broadband source at the default grid.
 @pytest.mark.parametrize("line", [357.5, 457.5])
 def test_colour_under_a_monochromatic_line_matches_colour_science(line):
     width = 0.2  # nm: far below a bin; the reference is an exact line of the same power
-    cfg = _patch_scene({"type": "gaussian", "center": line, "width": width, "peak": 1.0}, 84)
-    ours, scene = _rendered_xyz(cfg)
+    source = {"type": "gaussian", "center": line, "width": width, "peak": 1.0}
+    ours, scene = _rendered_xyz(_patch_scene(source, 96, start=300.0))
     power = width * np.sqrt(2 * np.pi)
     ref = np.array([_reference_xyz(p, line) for p in PATCHES.values()]) * power
-    expected_start = 300.0 if line < 360 else 360.0
-    assert scene.structure.grid.start == expected_start
     de = _delta_e(ours, ref)
     assert de.max() < 0.5, de
     # The UV line shows nothing directly: every patch's colour is its emission.
@@ -563,3 +562,34 @@ def test_info_shows_the_fluorescence_pass_and_the_grid(capsys):
     out = capsys.readouterr().out
     assert "run   fluorescence: brightened (low rank, O(N))" in out
     assert "(300-780 nm" in out and "lights.blacklight.spectrum emit below 360 nm" in out
+
+
+@pytest.mark.slow
+def test_a_uv_beam_through_a_prism_makes_a_fluorescent_wall_glow():
+    """Beams splat through `Folded.response`: UV light a plain wall cannot show glows."""
+    from spectralgrad import beams
+    from spectralgrad.world import build_world
+
+    from .test_dispersion import _beam_scene
+
+    uv = {"type": "gaussian", "center": 340.0, "width": 4.0, "peak": 1.0}
+    glow = {**FLUO, "excitation_center": 340.0, "emission_center": 450.0}
+    totals = {}
+    for name, fluo in (("plain", {**glow, "absorption": 0.0}), ("fluorescent", glow)):
+        cfg = _beam_scene(**{"wavelengths": {"bins": 21}, "beams.sun.spectrum": uv})
+        cfg["materials"]["wall"]["fluorescence"] = fluo
+        scene = sg.load_scene(cfg)
+        st_, data, params = scene.structure, scene.data, scene.params
+        assert (st_.grid.start, st_.grid.bins) == (300.0, 24)
+        assert "beams.sun.spectrum" in st_.grid_note
+
+        @jax.jit
+        def light(data, params, st_=st_):
+            world = build_world(st_, data, params)
+            folded = materials.fold(data["cmf"], materials.evaluate_spectra(st_, data, params))
+            return beams.beam_light(st_, data, params, world, folded)
+
+        totals[name] = np.asarray(light(data, params)).sum(axis=0)
+    # Only the beam's Gaussian tail beyond 5 widths reaches the visible.
+    assert np.all(np.abs(totals["plain"]) < 1e-4 * totals["fluorescent"][2])
+    assert totals["fluorescent"][2] > totals["fluorescent"][1] > 0  # blue: Z > Y
