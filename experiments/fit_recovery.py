@@ -8,8 +8,10 @@ Each run draws every free parameter uniformly within its bounds (so every
 bound must be finite), fits, and counts as a success when the solver converged
 and every parameter is within its `tolerance` of the truth. Prints one line per
 run, then per stage list: the success rate, the median and worst error of each
-parameter over the successes, and the times (the first fit includes
-compilation; the others reuse it). `--json FILE` also writes the numbers.
+parameter over the successes (absolute, and relative to the truth), and the
+times (the first fit includes compilation; the others reuse it). `--json FILE`
+also writes the numbers. With noise (`--noise`, or the config's `[noise]`),
+start i gets a fresh draw, seeded `seed + i`.
 
 Stage lists: comma-separated stages, each `pixel`, `cumsum:AXIS` (x, y, both,
 or xy for the integral image) or `blur:SIGMA` (pixels); e.g.
@@ -19,6 +21,7 @@ or xy for the integral image) or `blur:SIGMA` (pixels); e.g.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import statistics
@@ -77,14 +80,22 @@ def run(spec, n, seed, stages, solver, verbose=True):
         kw = {"stages": stages} if stages is not None else {}
         if solver:
             kw["solver"] = solver
+        if spec.noise is not None:
+            # A fresh noise draw per start: one fixed draw would bias every run alike.
+            kw["noise"] = dataclasses.replace(spec.noise, seed=spec.noise.seed + i)
         res = spec.with_initial(init).run(uncertainty=False, **kw)
         err = {k: np.abs(np.asarray(v, np.float64)) for k, v in res.error.items()}
+        rel = {
+            k: err[k] / np.maximum(np.abs(np.asarray(res.truth[k], np.float64)), 1e-300)
+            for k in err
+        }
         ok = res.converged and res.within_tolerance
         runs.append(
             {
                 "initial": init,
                 "values": res.values,
                 "error": {k: v.tolist() for k, v in err.items()},
+                "relative_error": {k: v.tolist() for k, v in rel.items()},
                 "converged": res.converged,
                 "success": ok,
                 "steps": res.steps,
@@ -131,10 +142,20 @@ def report(label, runs, parameters) -> dict:
     print(f"stages {label}: {len(good)}/{n} succeeded ({100 * out['success_rate']:.0f} %)")
     for p in parameters:
         errs = [float(np.max(r["error"][p])) for r in good]
+        rels = [float(np.max(r["relative_error"][p])) for r in good]
         if errs:
             med, worst = statistics.median(errs), max(errs)
-            out["errors"][p] = {"median": med, "max": worst}
-            print(f"  {p}: |error| median {med:.3g}, max {worst:.3g} (over successes)")
+            rmed, rworst = statistics.median(rels), max(rels)
+            out["errors"][p] = {
+                "median": med,
+                "max": worst,
+                "relative_median": rmed,
+                "relative_max": rworst,
+            }
+            print(
+                f"  {p}: |error| median {med:.3g}, max {worst:.3g} "
+                f"(relative {100 * rmed:.2g} %, {100 * rworst:.2g} %) over successes"
+            )
     print(
         f"  time per fit: first {out['first_time']:.2f} s (with compilation), "
         f"then median {out['median_time']:.2f} s, max {out['max_time']:.2f} s; "
