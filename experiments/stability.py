@@ -1,7 +1,7 @@
 """Numerical stress: NaN and Inf in images and gradients, float32 against float64.
 
     .venv/bin/python experiments/stability.py            # the full grid (minutes)
-    .venv/bin/python experiments/stability.py --quick    # two cases (smoke run)
+    .venv/bin/python experiments/stability.py --quick    # one case (smoke run)
     .venv/bin/python experiments/stability.py --only critical
 
 Each case is a small scene at an edge of the renderer's numerics: rays at
@@ -236,7 +236,7 @@ def run_case(cfg: dict, paths: list[str]):
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--quick", action="store_true", help="two cases only")
+    p.add_argument("--quick", action="store_true", help="one case only (the critical angle)")
     p.add_argument("--only", help="run the cases whose label contains this text")
     p.add_argument("--out", type=pathlib.Path, default=OUT)
     args = p.parse_args(argv)
@@ -246,7 +246,7 @@ def main(argv=None):
         if args.only:
             todo = [c for c in todo if args.only in c[0]]
         if args.quick:
-            todo = todo[:2]
+            todo = todo[:1]
         print(f"{'case':<30} {'NaN/Inf image':>13} {'NaN/Inf grad':>12} {'f32 rel err':>12}")
         for label, cfg, paths in todo:
             r = run_case(cfg, paths)

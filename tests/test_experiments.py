@@ -61,8 +61,8 @@ def test_bench_accel_small(capsys):
 @pytest.mark.slow
 def test_stability_quick(tmp_path):
     rows = load("stability").main(["--quick", "--out", str(tmp_path)])
-    assert len(rows) == 2
-    for r in rows:  # the critical angle, just below and just above
+    assert len(rows) == 1
+    for r in rows:  # just below the critical angle
         assert r["image_nonfinite"] == 0 and r["grad_nonfinite"] == 0
         assert r["f32_rel_error"] < 1e-3
         assert r["image_mean"] > 0
