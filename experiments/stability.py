@@ -40,6 +40,8 @@ VERTEX = np.array([4.0, 3.42265, 4.0])
 
 
 def prism_scene(**over) -> dict:
+    from spectralgrad.scene import set_by_path
+
     cfg = {
         "wavelengths": {"start": 380.0, "end": 720.0, "bins": 17},
         "render": {"width": 32, "height": 32, "texel_density": 3.0, "glass_bounces": 3},
@@ -81,11 +83,7 @@ def prism_scene(**over) -> dict:
         },
     }
     for key, value in over.items():
-        node = cfg
-        parts = key.split(".")
-        for p in parts[:-1]:
-            node = node.setdefault(p, {})
-        node[parts[-1]] = value
+        cfg = set_by_path(cfg, key, value)
     return cfg
 
 

@@ -7,6 +7,8 @@ import copy
 import jax.numpy as jnp
 import numpy as np
 
+from spectralgrad.scene import set_by_path
+
 
 def plane_scene(**over) -> dict:
     """A 20 x 20 floor quad at y = 0 under one point light, camera looking down."""
@@ -31,11 +33,7 @@ def plane_scene(**over) -> dict:
         "objects": {"floor": {"type": "quad", "scale": 20.0, "material": "grey"}},
     }
     for key, value in over.items():
-        node = cfg
-        parts = key.split(".")
-        for p in parts[:-1]:
-            node = node.setdefault(p, {})
-        node[parts[-1]] = value
+        cfg = set_by_path(cfg, key, value)
     return copy.deepcopy(cfg)
 
 

@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 import spectralgrad as sg
 from spectralgrad import beams, dielectric
 from spectralgrad import renderer as render_mod
+from spectralgrad.scene import set_by_path
 from spectralgrad.world import build_world
 
 from .helpers import central_difference
@@ -188,11 +189,7 @@ def prism_scene(precision="float64", **over) -> dict:
         "beams": {},
     }
     for key, value in over.items():
-        node = cfg
-        parts = key.split(".")
-        for p in parts[:-1]:
-            node = node.setdefault(p, {})
-        node[parts[-1]] = value
+        cfg = set_by_path(cfg, key, value)
     return cfg
 
 
@@ -385,11 +382,7 @@ def _beam_scene(precision="float64", **over):
         "wavelength_samples": 2,
     }
     for key, value in over.items():
-        node = cfg
-        parts = key.split(".")
-        for p in parts[:-1]:
-            node = node.setdefault(p, {})
-        node[parts[-1]] = value
+        cfg = set_by_path(cfg, key, value)
     return cfg
 
 
