@@ -667,6 +667,8 @@ def fit(
     rtol: float = 1e-6,
     atol: float = 1e-9,
     max_steps: int = 100,
+    patience: int = 5,
+    ftol: float = 1e-4,
     noise: Noise | None = None,
     uncertainty: bool = True,
     callback: Callable[[dict[str, Any]], None] | None = None,
@@ -684,6 +686,11 @@ def fit(
     - `rtol`, `atol`: optimistix's termination tolerances (on the unconstrained
       values and on the normalised residuals).
     - `max_steps`: the step limit of each stage.
+    - `patience`, `ftol`: a stage also ends, as converged, after `patience`
+      steps in a row that lower its best loss by less than the fraction
+      `ftol`. optimistix's Cauchy test compares every residual to `rtol`, and
+      at the float32 loss floor the residuals are rounding noise, so without
+      this a fit that has reached the truth runs to `max_steps`.
     - `noise`: `Noise` added to synthetic targets.
     - `uncertainty`: whether to compute the Gauss-Newton standard errors.
     - `callback`: called after every step with a dict (`stage`, `step`, `loss`,
@@ -712,6 +719,10 @@ def fit(
         )
     if not isinstance(max_steps, int) or max_steps < 1:
         raise ConfigError("max_steps", "expected a positive integer", max_steps)
+    if not isinstance(patience, int) or patience < 1:
+        raise ConfigError("patience", "expected a positive integer", patience)
+    if not (isinstance(ftol, (int, float)) and 0.0 <= ftol < 1.0):
+        raise ConfigError("ftol", "expected a number in [0, 1)", ftol)
     scenes = [t.scene or scene for t in targets]
     names = [t.name or f"target {i}" for i, t in enumerate(targets)]
     layout = _resolve_free(free, scenes)
@@ -746,7 +757,8 @@ def fit(
             report = {"residual": st.label(), "steps": 0, "loss": None}
             stage_reports.append(report)
             result = optx.RESULTS.nonlinear_max_steps_reached
-            done = False
+            done = stalled = False
+            stage_best, stall = math.inf, 0
             leaves = _init_state(opt, problem, y, args)
             for step in range(st.max_steps or max_steps):
                 t0 = time.perf_counter()
@@ -762,8 +774,14 @@ def fit(
                     history.append(loss)
                     stage_of.append(k)
                     report["loss"] = loss
+                    if loss < stage_best * (1.0 - ftol):
+                        stage_best, stall = loss, 0
+                    else:
+                        stall += 1
                 y = new_y
                 failed = not bool(result == optx.RESULTS.successful)
+                if not (failed or done) and stall >= patience:
+                    done = stalled = True
                 if callback is not None:
                     callback(_progress(k, total_steps, history, layout, physical(best_y)))
                 if failed or done:
@@ -771,6 +789,8 @@ def fit(
             if bool(result == optx.RESULTS.successful) and not done:
                 result = optx.RESULTS.nonlinear_max_steps_reached
             name, message = _result_name(result)
+            if stalled:
+                message = f"the loss fell by less than {ftol:g} of itself in {patience} steps"
             converged = name == "successful"
             report.update(result=name, message=message, converged=converged)
             # The next stage starts from this one's best point, even after a failure.
@@ -920,6 +940,8 @@ class FitSpec:
     rtol: float
     atol: float
     max_steps: int
+    patience: int
+    ftol: float
     stages: list[Stage]
     noise: Noise | None
     source: pathlib.Path | None
@@ -932,6 +954,8 @@ class FitSpec:
             rtol=self.rtol,
             atol=self.atol,
             max_steps=self.max_steps,
+            patience=self.patience,
+            ftol=self.ftol,
             noise=self.noise,
         )
         kw.update(overrides)
@@ -947,7 +971,7 @@ class FitSpec:
 _TOP = {"scene", "set", "targets", "free", "solver", "noise", "stages"}
 _TARGET = {"name", "image", "set", "weight"}
 _FREE = {"path", "initial", "bounds", "truth", "scale", "tolerance"}
-_SOLVER = {"name", "rtol", "atol", "max_steps"}
+_SOLVER = {"name", "rtol", "atol", "max_steps", "patience", "ftol"}
 _NOISE = {"sigma", "relative", "seed"}
 _STAGE = {"residual", "axis", "sigma", "max_steps"}
 
@@ -1083,6 +1107,10 @@ def load_fit_config(source, scene_overrides: Sequence[tuple[str, Any]] = ()) -> 
     rtol = float(_number(sol, "rtol", "solver", 1e-6))
     atol = float(_number(sol, "atol", "solver", 1e-9))
     max_steps = int(_number(sol, "max_steps", "solver", 100, positive=True, integer=True))
+    patience = int(_number(sol, "patience", "solver", 5, positive=True, integer=True))
+    ftol = float(_number(sol, "ftol", "solver", 1e-4))
+    if not 0.0 <= ftol < 1.0:
+        raise ConfigError("solver.ftol", "expected a number in [0, 1)", ftol)
     noise = None
     if "noise" in cfg:
         n = _check_keys(cfg["noise"], "noise", _NOISE)
@@ -1105,7 +1133,9 @@ def load_fit_config(source, scene_overrides: Sequence[tuple[str, Any]] = ()) -> 
         )
         stages.append(_check_stage(stage, where))
     path = None if isinstance(source, dict) else pathlib.Path(source)
-    return FitSpec(base, targets, free, solver, rtol, atol, max_steps, stages, noise, path)
+    return FitSpec(
+        base, targets, free, solver, rtol, atol, max_steps, patience, ftol, stages, noise, path
+    )
 
 
 # --------------------------------------------------------------------------- reports

@@ -153,6 +153,21 @@ def test_not_converging_reports_why_and_keeps_the_best_point():
     assert 480.0 < res.values[CENTER][0] < 640.0
 
 
+def test_a_fit_at_its_loss_floor_stops_as_converged_though_the_cauchy_test_never_passes():
+    # Zero tolerances: optimistix's own test can never pass. The stall test ends
+    # the stage once `patience` steps in a row fail to lower the loss by `ftol`.
+    res = fitting.fit(_scene(), None, _free(), rtol=0.0, atol=0.0, max_steps=200, patience=4)
+    assert res.converged and res.result == "successful"
+    assert "fell by less than" in res.message
+    assert res.steps < 200
+    assert res.within_tolerance
+    # The last `patience` losses did not beat the best before them by 1e-4.
+    best_before = min(res.loss_history[:-4])
+    assert min(res.loss_history[-4:]) >= best_before * (1 - 1e-4)
+    with pytest.raises(sg.ConfigError, match="patience"):
+        fitting.fit(_scene(), None, _free(), patience=0)
+
+
 def test_an_interrupt_returns_what_the_fit_has():
     seen = []
 
@@ -355,7 +370,7 @@ def test_cli_ctrl_c_writes_the_fit_so_far(tmp_path):
     # Tolerances of zero never terminate: the fit runs until interrupted.
     cfg = _fit_config(
         tmp_path,
-        extra="[solver]\nrtol = 0.0\natol = 0.0\nmax_steps = 100000\n",
+        extra="[solver]\nrtol = 0.0\natol = 0.0\nmax_steps = 100000\npatience = 100000\n",
         free=(
             '[[free]]\npath = "lights.lamp.spectrum.center"\ninitial = 500.0\n'
             "bounds = [480.0, 640.0]\n"
