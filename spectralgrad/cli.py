@@ -124,6 +124,9 @@ def _fit(args) -> int:
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
+    from .cache import enable_compilation_cache
+
+    enable_compilation_cache()
     try:
         if args.command == "render":
             return _render(args)

@@ -413,52 +413,75 @@ def _blur_matrix(n: int, sigma: float) -> np.ndarray:
     return k / k.sum(axis=1, keepdims=True)
 
 
+def stage_operators(stage: Stage, h: int, w: int) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+    """The stage as separable linear maps: pairs `(A_y, A_x)`, `(h, h)` and
+    `(w, w)`, each applied as `A_y @ image @ A_x^T` per channel; the residual is
+    the parts concatenated (two for cumsum along `both`, else one).
+
+    As matrices rather than code the stages are data: every stage of a fit
+    with the same number of parts runs the same compiled step.
+    """
+    eye_h, eye_w = np.eye(h), np.eye(w)
+    tri_h, tri_w = np.tril(np.ones((h, h))), np.tril(np.ones((w, w)))
+    if stage.residual == "pixel":
+        return ((eye_h, eye_w),)
+    if stage.residual == "blur":
+        return ((_blur_matrix(h, stage.sigma), _blur_matrix(w, stage.sigma)),)
+    if stage.axis == "xy":  # the integral image: a 2-D cumulative distribution
+        return ((tri_h / h, tri_w / w),)
+    parts = []
+    if stage.axis in ("x", "both"):
+        parts.append((eye_h, tri_w / w))
+    if stage.axis in ("y", "both"):
+        parts.append((tri_h / h, eye_w))
+    return tuple(parts)
+
+
+def apply_operators(operators, images):
+    """`(..., H, W, 3)` images through `stage_operators`' maps, flattened per
+    image and concatenated (pure)."""
+    parts = []
+    for ay, ax in operators:
+        ay, ax = jnp.asarray(ay, images.dtype), jnp.asarray(ax, images.dtype)
+        out = jnp.einsum("ij,...jkc,lk->...ilc", ay, images, ax, precision="highest")
+        parts.append(out.reshape(out.shape[:-3] + (-1,)))
+    return parts[0] if len(parts) == 1 else jnp.concatenate(parts, axis=-1)
+
+
 def apply_stage(stage: Stage, images):
     """The stage's linear transform of `(..., H, W, 3)` images (pure)."""
     if stage.residual == "pixel":
         return images
-    h, w = images.shape[-3], images.shape[-2]
-    if stage.residual == "blur":
-        bh = jnp.asarray(_blur_matrix(h, stage.sigma), images.dtype)
-        bw = jnp.asarray(_blur_matrix(w, stage.sigma), images.dtype)
-        return jnp.einsum("ij,...jkc,lk->...ilc", bh, images, bw)
-    if stage.axis == "xy":  # the integral image: a 2-D cumulative distribution
-        return jnp.cumsum(jnp.cumsum(images, axis=-2), axis=-3).reshape(
-            images.shape[:-3] + (-1,)
-        ) / (w * h)
-    parts = []
-    if stage.axis in ("x", "both"):
-        parts.append(jnp.cumsum(images, axis=-2) / w)
-    if stage.axis in ("y", "both"):
-        parts.append(jnp.cumsum(images, axis=-3) / h)
-    return jnp.concatenate([p.reshape(p.shape[:-3] + (-1,)) for p in parts], axis=-1)
+    return apply_operators(stage_operators(stage, images.shape[-3], images.shape[-2]), images)
 
 
 class _Problem(eqx.Module):
     """The residual of one stage as a pytree: static structure, array transforms.
 
     Called as `problem(y, args)` by optimistix with `y` unconstrained; `args`
-    holds the targets, their scenes' data and params, and the normalisation.
-    Equal problems (same structures and stage) share compiled steps.
+    holds the targets, their scenes' data and params, the stage's linear maps
+    (`stage_operators`, per group) and the normalisation. Equal problems (same
+    structures and number of stage parts) share compiled steps.
     """
 
     structures: tuple = eqx.field(static=True)
     slots: tuple = eqx.field(static=True)
-    stage: Stage = eqx.field(static=True)
     scalar: bool = eqx.field(static=True)
     transform: transforms.Transform
 
     def residual(self, x, args, normalise: bool = True):
         """Residuals of physical values `x` (flat), in `x`'s dtype."""
         out = []
-        for structure, (data, params, target, weight) in zip(self.structures, args["groups"]):
+        for structure, (data, params, target, weight), ops in zip(
+            self.structures, args["groups"], args["operators"]
+        ):
 
             def one(d, p, structure=structure):
                 return render_image(structure, d, _set_free(p, self.slots, x))
 
             images = jax.vmap(one)(data, params)
             diff = (images - target) * jnp.sqrt(weight).astype(images.dtype)[:, None, None, None]
-            out.append(apply_stage(self.stage, diff).reshape(-1))
+            out.append(apply_operators(ops, diff).reshape(-1))
         r = jnp.concatenate(out).astype(x.dtype)
         return r / args["norm"].astype(x.dtype) if normalise else r
 
@@ -530,10 +553,32 @@ def _step_state(solver, fn, y, args, leaves):
 
 
 @eqx.filter_jit
+def _state_jacobian(solver, fn, y, args, leaves):
+    """The residual and Jacobian (in `y`) that a least-squares solver's state
+    holds for its last accepted point: the state keeps the linearised residual,
+    so materialising it compiles only the tangent half of the renderer."""
+    dynamic, static = eqx.partition(_template(solver, fn, y, args), eqx.is_array)
+    treedef = jax.tree_util.tree_structure(dynamic)
+    state = eqx.combine(jax.tree_util.tree_unflatten(treedef, leaves), static)
+    return state.f_info.residual, state.f_info.jac.as_matrix()
+
+
+@eqx.filter_jit
 def _jacobian(problem: _Problem, x, args):
     """The unnormalised pixel residual and its Jacobian in physical values."""
     r = problem.residual(x, args, normalise=False)
     return r, jax.jacfwd(lambda v: problem.residual(v, args, normalise=False))(x)
+
+
+def _operators(stage: Stage, groups, dtype) -> tuple:
+    """`stage_operators` for each group's target size, as arrays."""
+    return tuple(
+        tuple(
+            (jnp.asarray(ay, dtype), jnp.asarray(ax, dtype))
+            for ay, ax in stage_operators(stage, *g[2].shape[-3:-1])
+        )
+        for g in groups
+    )
 
 
 def _result_name(result) -> tuple[str, str]:
@@ -734,6 +779,7 @@ def fit(
     ydtype = jnp.float64 if use64 else jnp.float32
     y = jnp.asarray(transforms.to_unconstrained(layout.transform, layout.initial), ydtype)
     best_y = y
+    held = None
     history: list[float] = []
     stage_of: list[int] = []
     stage_reports: list[dict[str, Any]] = []
@@ -748,17 +794,26 @@ def fit(
 
     try:
         for k, st in enumerate(stages):
-            problem = _Problem(structures, slots, st, solver == "bfgs", layout.transform)
+            problem = _Problem(structures, slots, solver == "bfgs", layout.transform)
+            operators = _operators(st, groups, ydtype)
             norm2 = sum(
-                float(jnp.sum(g[3][:, None, None, None] * apply_stage(st, g[2]) ** 2))
-                for g in groups
+                float(jnp.sum(g[3][:, None, None, None] * apply_operators(ops, g[2]) ** 2))
+                for g, ops in zip(groups, operators)
             )
-            args = {"groups": groups, "norm": jnp.asarray(math.sqrt(max(norm2, 1e-300)))}
+            args = {
+                "groups": groups,
+                "operators": operators,
+                "norm": jnp.asarray(math.sqrt(max(norm2, 1e-300))),
+            }
             report = {"residual": st.label(), "steps": 0, "loss": None}
             stage_reports.append(report)
             result = optx.RESULTS.nonlinear_max_steps_reached
             done = stalled = False
             stage_best, stall = math.inf, 0
+            # A least-squares state on plain pixels holds the Jacobian the
+            # uncertainty needs; other stages' states do not.
+            reusable = solver != "bfgs" and st.residual == "pixel"
+            held = None
             leaves = _init_state(opt, problem, y, args)
             for step in range(st.max_steps or max_steps):
                 t0 = time.perf_counter()
@@ -771,6 +826,7 @@ def fit(
                 # `new_y` is the last accepted point and `loss` its loss.
                 if math.isfinite(loss) and bool(jnp.all(jnp.isfinite(new_y))):
                     best_y = new_y
+                    held = (opt, problem, new_y, args, leaves) if reusable else None
                     history.append(loss)
                     stage_of.append(k)
                     report["loss"] = loss
@@ -803,7 +859,7 @@ def fit(
     unc, images_out = None, {}
     try:
         if uncertainty and not interrupted:
-            unc = _uncertainty(structures, slots, layout, groups, x, ydtype)
+            unc = _uncertainty(structures, slots, layout, groups, x, ydtype, held)
         images_out = _report_images(names, scenes, images, layout, x)
     except KeyboardInterrupt:  # a second Ctrl-C: give up the extras, keep the numbers
         pass
@@ -853,12 +909,35 @@ def _progress(stage, step, history, layout, x) -> dict[str, Any]:
     }
 
 
-def _uncertainty(structures, slots, layout, groups, x, ydtype) -> dict[str, Any]:
-    """Standard errors `sqrt(diag((J^T J)^-1) s^2)` of the plain pixel residual."""
-    problem = _Problem(structures, slots, Stage(), False, layout.transform)
-    args = {"groups": groups, "norm": jnp.asarray(1.0)}
-    r, jac = _jacobian(problem, jnp.asarray(x, ydtype), args)
-    r, jac = np.asarray(r, np.float64), np.asarray(jac, np.float64)
+def _uncertainty(structures, slots, layout, groups, x, ydtype, held=None) -> dict[str, Any]:
+    """Standard errors `sqrt(diag((J^T J)^-1) s^2)` of the plain pixel residual.
+
+    `held`, if given, is `(solver, problem, y, args, leaves)` of a least-squares
+    stage on plain pixels whose state is at `x`: its Jacobian is read from the
+    state (`_state_jacobian`) instead of being computed anew.
+    """
+    jac = None
+    if held is not None:
+        opt, problem, y, args, leaves = held
+        r, jac_y = _state_jacobian(opt, problem, y, args, leaves)
+        # The state's residual is normalised and its Jacobian is in `y`.
+        _, dxdy = jax.jvp(
+            lambda v: transforms.to_physical(layout.transform, v), (y,), (jnp.ones_like(y),)
+        )
+        norm = float(args["norm"])
+        r = np.asarray(r, np.float64) * norm
+        jac = np.asarray(jac_y, np.float64) * norm / np.asarray(dxdy, np.float64)[None]
+        if not (np.all(np.isfinite(jac)) and np.any(jac)):
+            jac = None  # a stage that never accepted a step holds no Jacobian
+    if jac is None:
+        problem = _Problem(structures, slots, False, layout.transform)
+        args = {
+            "groups": groups,
+            "operators": _operators(Stage(), groups, ydtype),
+            "norm": jnp.asarray(1.0),
+        }
+        r, jac = _jacobian(problem, jnp.asarray(x, ydtype), args)
+        r, jac = np.asarray(r, np.float64), np.asarray(jac, np.float64)
     m, n = jac.shape
     dof = max(m - n, 1)
     s2 = float(r @ r) / dof

@@ -126,6 +126,31 @@ def test_noise_is_seeded_and_the_uncertainty_covers_the_error():
     assert abs(a.error[CENTER][0]) < 1.0
 
 
+def test_the_uncertainty_read_from_the_solver_state_equals_a_fresh_jacobian(monkeypatch):
+    scene = _scene()
+    noise = fitting.Noise(relative=0.01, seed=3)
+    calls = []
+    real = fitting._state_jacobian
+
+    def spy(*a):
+        calls.append(1)
+        return real(*a)
+
+    monkeypatch.setattr(fitting, "_state_jacobian", spy)
+    held = fitting.fit(scene, None, _free(), noise=noise)
+    assert calls
+    # An all-zero held Jacobian (a state that accepted no step) falls back to
+    # differentiating the renderer at the fitted point.
+    monkeypatch.setattr(
+        fitting, "_state_jacobian", lambda *a: tuple(jnp.zeros_like(v) for v in real(*a))
+    )
+    fresh = fitting.fit(scene, None, _free(), noise=noise)
+    assert held.values == fresh.values
+    for name in (CENTER, PAPER):
+        np.testing.assert_allclose(held.uncertainty[name], fresh.uncertainty[name], rtol=1e-3)
+        assert np.all(np.asarray(fresh.uncertainty[name]) > 0)
+
+
 @pytest.mark.slow
 def test_image_targets_and_a_second_scene_variant():
     scene = _scene()
