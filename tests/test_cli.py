@@ -150,3 +150,15 @@ def test_shipped_configs_load():
             sg.load_fit_config(path)
         else:
             sg.load_scene(path)
+
+
+def test_the_compilation_cache_directory_follows_the_environment(monkeypatch, tmp_path):
+    from spectralgrad import cache
+
+    monkeypatch.setenv("SPECTRALGRAD_XLA_CACHE", "off")
+    assert cache.cache_dir() is None and cache.enable_compilation_cache() is None
+    monkeypatch.setenv("SPECTRALGRAD_XLA_CACHE", str(tmp_path / "xla"))
+    assert cache.cache_dir() == tmp_path / "xla"
+    monkeypatch.delenv("SPECTRALGRAD_XLA_CACHE")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "c"))
+    assert cache.cache_dir() == tmp_path / "c" / "spectralgrad" / "xla"
