@@ -17,10 +17,11 @@ outer reflection.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from . import dielectric, geometry, raycast
-from .lightmap import Lightmap, light_directions
+from .lightmap import Lightmap
 from .world import World, shading_normal
 
 __all__ = ["camera_basis", "generate_rays", "assemble_image", "project", "shade", "camera_pass"]
@@ -118,21 +119,52 @@ def _shade_hit(structure, data, params, world, lightmap, folded, origins, dirs, 
     )
     xyz = jnp.einsum("rk,rkc->rc", tw, lightmap.xyz[ti])
     if structure.any_specular and structure.light_count:
-        points = origins + hit.t[:, None] * dirs
-        normal = shading_normal(world, idx, hit.u, hit.v, structure.any_smooth)
-        # Shade the side the viewer is on; lighting is one-sided like the lightmap.
-        ldir, _, fall = light_directions(structure, params, points)
-        ndotl = jnp.einsum("rc,rlc->rl", normal, ldir)
-        refl = 2 * ndotl[..., None] * normal[:, None, :] - ldir
-        vdotr = jnp.einsum("rc,rlc->rl", -dirs, refl)
-        m = data["tri_material"][idx]
-        shin = folded.shininess[m]
-        lit = (ndotl > 0) & (vdotr > 0)
-        base = jnp.where(lit, vdotr, 1)
-        spec = jnp.where(lit, base ** shin[:, None], 0)
-        vis = jnp.einsum("rk,rkl->rl", tw, lightmap.visibility[ti])
-        xyz = xyz + jnp.einsum("rl,rlc->rc", spec * fall * vis, folded.specular[m])
+        xyz = xyz + _specular(
+            structure, data, params, world, lightmap, folded, origins, dirs, hit, ti, tw
+        )
     return jnp.where(hit.valid[:, None], xyz, 0)
+
+
+def _specular(structure, data, params, world, lightmap, folded, origins, dirs, hit, ti, tw):
+    """Phong's `Ks I (V.R)^n` per ray, summed over lights, shadowed by the
+    lightmap's per-light visibility read at the hit's texels `ti` with weights `tw`.
+
+    Written per light on per-component (R,) arrays: XLA:CPU vectorises those
+    far better than (R, L, 3) ones. `V.R = 2 (N.L)(N.V) - L.V` needs no
+    reflected vector.
+    """
+    idx = jnp.where(hit.valid, hit.index, 0)
+    normal = shading_normal(world, idx, hit.u, hit.v, structure.any_smooth)
+    n = [normal[:, k] for k in range(3)]
+    v = [-dirs[:, k] for k in range(3)]
+    point = [origins[:, k] + hit.t * dirs[:, k] for k in range(3)]
+    ndotv = n[0] * v[0] + n[1] * v[1] + n[2] * v[2]
+    m = data["tri_material"][idx]
+    shin = folded.shininess[m]
+    vis = jnp.einsum("rk,rkl->rl", tw, lightmap.visibility[ti])
+    out = jnp.zeros_like(origins)
+    for k, (name, kind) in enumerate(zip(structure.light_names, structure.light_kinds)):
+        p = params["lights"][name]
+        if kind == "point":
+            vec = [p["position"][c] - point[c] for c in range(3)]
+            d2 = vec[0] * vec[0] + vec[1] * vec[1] + vec[2] * vec[2]
+            ok = d2 > 0
+            safe = jnp.where(ok, d2, 1)
+            inv = jnp.where(ok, jax.lax.rsqrt(safe), 0)
+            ldir = [c * inv for c in vec]
+            fall = jnp.where(ok, 1 / safe, 0)
+        else:
+            w = -p["direction"]
+            w = w / jnp.sqrt(jnp.sum(w * w))
+            ldir = [w[c] for c in range(3)]
+            fall = 1.0
+        ndotl = n[0] * ldir[0] + n[1] * ldir[1] + n[2] * ldir[2]
+        ldotv = ldir[0] * v[0] + ldir[1] * v[1] + ldir[2] * v[2]
+        vdotr = 2 * ndotl * ndotv - ldotv
+        lit = (ndotl > 0) & (vdotr > 0)
+        spec = jnp.where(lit, jnp.where(lit, vdotr, 1) ** shin, 0) * fall * vis[:, k]
+        out = out + spec[:, None] * folded.specular[m, k]
+    return out
 
 
 def _shade_through_glass(structure, data, params, world, lightmap, folded, origins, dirs):

@@ -254,6 +254,45 @@ def test_specular_follows_phong():
     np.testing.assert_allclose(centroid, [32.0, 32.0], atol=1.0)
 
 
+def test_every_pixel_shows_the_analytic_phong_specular_of_its_floor_point():
+    """Ks I (V.R)^n / d^2 per pixel, for a point and a directional light together."""
+    cfg = plane_scene(**{"render.texel_density": 16.0, "render.shadows": False})
+    cfg["materials"]["grey"] = {"diffuse": 0.0, "specular": 0.7, "shininess": 12.0}
+    cfg["lights"]["sun"] = {
+        "type": "directional",
+        "direction": [0.3, -1.0, 0.2],
+        "spectrum": 1.0,
+        "intensity": 2.0,
+    }
+    scene = sg.load_scene(cfg)
+    y = np.asarray(observer.linear_srgb_to_xyz(np.asarray(sg.render(scene))))[..., 1]
+    n = 32
+    half = np.tan(np.radians(30.0))
+    c = ((np.arange(n) + 0.5) / n * 2 - 1) * half
+    px, py = np.meshgrid(c, -c)
+    points = np.stack([8 * px, np.zeros_like(px), -8 * py], axis=-1)
+    view = np.array([0.0, 8.0, 0.0]) - points
+    view /= np.linalg.norm(view, axis=-1, keepdims=True)
+    normal = np.array([0.0, 1.0, 0.0])
+
+    def phong(to_light):  # unit vectors to the light, (n, n, 3)
+        ndotl = to_light @ normal
+        refl = 2 * ndotl[..., None] * normal - to_light
+        vdotr = np.sum(refl * view, axis=-1)
+        return np.where((ndotl > 0) & (vdotr > 0), np.maximum(vdotr, 0) ** 12.0, 0.0)
+
+    d = np.array([1.0, 3.0, -0.5]) - points
+    dist = np.linalg.norm(d, axis=-1)
+    sun = -np.array([0.3, -1.0, 0.2]) / np.linalg.norm([0.3, -1.0, 0.2])
+    expected = (
+        0.7
+        * _y_of_constant(scene)
+        * (10.0 * phong(d / dist[..., None]) / dist**2 + 2.0 * phong(np.broadcast_to(sun, d.shape)))
+    )
+    assert expected.max() > 10 * expected.min() > 0  # a highlight, not a flat field
+    np.testing.assert_allclose(y, expected, rtol=1e-6, atol=1e-9 * expected.max())
+
+
 def test_smooth_shading_approaches_the_analytic_sphere(tmp_path):
     """Interpolated vertex normals on a mesh sphere shade like the true sphere."""
     import trimesh
