@@ -2,10 +2,25 @@
 
 A beam (`[beams.NAME]`, the thesis's point source) sends a deterministic pattern
 of rays from a position towards a target: a fan in one plane, or a cone. Every
-ray carries every wavelength bin; to spread a bin's power over the span its
-wavelength interval covers once dispersed (no banding), each bin is traced at
-`wavelength_samples` evenly spaced wavelengths inside it, each with an equal
-share of the bin's power.
+ray carries every wavelength bin the beam emits into; to spread a bin's power
+over the span its wavelength interval covers once dispersed (no banding), each
+bin is traced at `wavelength_samples` evenly spaced wavelengths inside it, each
+with an equal share of the bin's power.
+
+Dark bins (`dark_bins`): a bin is *dark* for a beam when its spectrum is zero
+there whatever the values of its parameters that keep the data: only tabulated
+spectra (CSV files, named illuminants, ColorChecker patches) have them, the bins
+whose binned data is `<= 0` (emission is `max(data * scale, 0)`, zero for every
+`scale >= 0`). With `render.drop_dark_bins` (the default) a beam is traced only
+in its other bins (`OpticsStructure.beam_bins`, static), so a narrow-band beam
+costs what its band costs. Nothing is lost: a dark bin carries no power, and
+fluorescence of beam light re-emits from the power deposited in the traced bins
+(`materials.Folded.response`), so it never needs a dark one. Analytic spectra
+(constants, Gaussians, black bodies) are positive everywhere for some value of
+their parameters (a Gaussian's centre and width move in a fit), so they are
+never dropped. Tabulated data is a parameter too (`spectrum.values`); a value
+that lights a dropped bin is caught on the host by `check_dark_bins` (which
+`render` calls) and `fit` keeps every bin of a beam whose spectrum data is free.
 
 Tracing (`trace`): nearest triangle; at a dielectric, vector Snell refraction or
 total internal reflection (`dielectric.interact`), the power weighted by Fresnel's
@@ -35,13 +50,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import dielectric, geometry, raycast
-from .spectrum import evaluate_spectrum
+from .errors import ConfigError
+from .spectrum import SpectrumSpec, evaluate_spectrum
 
 __all__ = [
     "OpticsStructure",
     "EVENT_KINDS",
     "beam_params",
     "generate_beam",
+    "dark_bins",
+    "check_dark_bins",
     "sample_wavelengths",
     "beam_rays",
     "Deposit",
@@ -64,6 +82,7 @@ EVENT_KINDS = (
 )
 _NONE, _REFRACT, _REFLECT, _TIR, _ABSORB, _ESCAPE, _LIMIT = range(7)
 _CUTOFF = 5.0  # the splat kernel's radius in sigmas
+DARK_SHARE = 1e-9  # the largest share of a beam's power a dropped bin may carry
 
 
 @dataclass(frozen=True)
@@ -74,6 +93,10 @@ class OpticsStructure:
     - `fresnel`: per material, whether transmitted power is Fresnel weighted.
     - `beam_*`: per beam, its name, pattern, ray count, bounce limit, wavelength
       samples per bin, splat sigma (texels) and median post-filter switch.
+    - `beam_bins`: per beam, the bins it is traced in (increasing); empty (the
+      default) means every bin.
+    - `beam_dark`: per beam, how many of its bins are dark (`dark_bins`), traced
+      or not.
     - `glass_bounces`: dielectric surfaces a camera ray passes before it stops.
     """
 
@@ -86,6 +109,8 @@ class OpticsStructure:
     beam_samples: tuple[int, ...] = ()
     beam_sigma: tuple[float, ...] = ()
     beam_median: tuple[bool, ...] = ()
+    beam_bins: tuple[tuple[int, ...], ...] = ()
+    beam_dark: tuple[int, ...] = ()
     glass_bounces: int = 4
 
     @property
@@ -97,6 +122,24 @@ class OpticsStructure:
         """Whether the beam pass runs: a dielectric and a beam source."""
         return self.any_dielectric and bool(self.beam_names)
 
+    def traced_bins(self, b: int, bins: int) -> tuple[int, ...]:
+        """The bins beam `b` is traced in, on a grid of `bins` bins."""
+        return self.beam_bins[b] if self.beam_bins else tuple(range(bins))
+
+    def bin_lines(self, bins: int) -> list[str]:
+        """Per beam, how many bins it is traced in and why (for `spectralgrad info`)."""
+        out = []
+        for b, name in enumerate(self.beam_names):
+            traced = len(self.traced_bins(b, bins))
+            dark = self.beam_dark[b] if self.beam_dark else 0
+            line = f"beam {name}: {traced} of {bins} bins"
+            if traced < bins:
+                line += f" ({bins - traced} dark, dropped)"
+            elif dark:
+                line += f" ({dark} dark, traced anyway)"
+            out.append(line)
+        return out
+
     def pass_line(self, bins: int) -> tuple[str, bool, str]:
         """The beam pass's line for `Structure.passes`."""
         if not self.beam_pass:
@@ -106,7 +149,10 @@ class OpticsStructure:
                 (False, True): "no dielectric material",
             }[(self.any_dielectric, bool(self.beam_names))]
             return ("beam pass (dispersion)", False, why)
-        rays = sum(r * s for r, s in zip(self.beam_rays, self.beam_samples)) * bins
+        rays = sum(
+            r * s * len(self.traced_bins(b, bins))
+            for b, (r, s) in enumerate(zip(self.beam_rays, self.beam_samples))
+        )
         return (
             "beam pass (dispersion)",
             True,
@@ -119,6 +165,87 @@ def beam_params(beam: dict) -> dict[str, np.ndarray]:
     """A validated `[beams.NAME]` table's parameters (all but the spectrum)."""
     keys = ("position", "target", "power", "spread", "spread_direction")
     return {k: np.asarray(beam[k], np.float64) for k in keys}
+
+
+def dark_bins(spec: SpectrumSpec, params: dict) -> tuple[int, ...]:
+    """The bins in which a beam's spectrum is zero for every value of its scale.
+
+    Only tabulated spectra have dark bins: those whose binned data is `<= 0`
+    (the beam emits `max(data * scale, 0)`; `== 0` where the loaded scale is
+    negative). Constants, Gaussians and black bodies have none: some value of
+    their parameters lights every bin.
+
+    **Arguments:**
+
+    - `spec`: the spectrum's static spec; `params`: its parameters as loaded
+      (numpy arrays).
+
+    **Returns:**
+
+    The dark bins' indices, increasing.
+    """
+    if spec.kind != "tabulated":
+        return ()
+    values = np.asarray(params["values"])
+    if "scale" in params and float(np.asarray(params["scale"])) < 0:
+        return tuple(int(i) for i in np.flatnonzero(values == 0))  # the only zeros it keeps
+    return tuple(int(i) for i in np.flatnonzero(values <= 0))
+
+
+def _host_emission(spec: SpectrumSpec, params: dict, edges: np.ndarray) -> np.ndarray:
+    """`max(spectrum, 0)` per bin, in float64 numpy (a tabulated spectrum without jax)."""
+    leaves = {k: np.asarray(v, np.float64) for k, v in params.items()}
+    if spec.kind == "tabulated":
+        spectrum = leaves["values"] * leaves.get("scale", 1.0)
+    else:
+        spectrum = np.asarray(evaluate_spectrum(spec, leaves, edges), np.float64)
+    return np.maximum(spectrum, 0)
+
+
+def check_dark_bins(structure, params) -> None:
+    """Check on the host that no dropped bin of a beam emits for these parameter values.
+
+    A beam's dropped bins were dark for the values it was loaded with; a new
+    `spectrum.values` (or a negative `scale`) may light one, and the beam pass
+    would then leave that power out. Cheap (numpy, a few bins per beam); a no-op
+    for scenes that drop nothing.
+
+    **Arguments:**
+
+    - `structure`: the scene's `Structure`; `params`: concrete parameter values.
+
+    **Raises:**
+
+    `ConfigError` naming the beam's spectrum key when its dropped bins receive
+    more than `DARK_SHARE` of its power.
+    """
+    o = structure.optics
+    n = structure.grid.bins
+    edges = structure.grid.edges
+    for b, name in enumerate(o.beam_names):
+        traced = o.traced_bins(b, n)
+        if len(traced) == n:
+            continue
+        path = f"beams.{name}.spectrum"
+        leaves = params["beams"][name]["spectrum"]
+        weight = _host_emission(structure.spectrum_spec(path), leaves, edges) * np.diff(edges)
+        total = float(weight.sum())
+        dropped = np.ones(n, bool)
+        dropped[list(traced)] = False
+        lost = float(weight[dropped].sum())
+        if total > 0 and lost > DARK_SHARE * total:
+            negative = "scale" in leaves and float(np.asarray(leaves["scale"])) < 0
+            key = f"{path}.scale" if negative else f"{path}.values"
+            lit = np.flatnonzero(dropped & (weight > 0))
+            raise ConfigError(
+                key,
+                f"beam '{name}' would send {lost / total:.3g} of its power into "
+                f"{lit.size} bin(s) that were dark when the scene was loaded and are not "
+                "traced (bins "
+                + ", ".join(str(int(i)) for i in lit[:6])
+                + (", ..." if lit.size > 6 else "")
+                + "); load the scene with these values, or set render.drop_dark_bins = false",
+            )
 
 
 def _normalise(v):
@@ -183,31 +310,43 @@ def generate_beam(pattern: str, rays: int, p) -> tuple[jax.Array, jax.Array]:
     return jnp.broadcast_to(p["position"], d.shape), d
 
 
-def sample_wavelengths(edges, samples: int) -> tuple[jax.Array, jax.Array]:
+def sample_wavelengths(
+    edges, samples: int, bins: tuple[int, ...] | None = None
+) -> tuple[jax.Array, jax.Array]:
     """`samples` evenly spaced wavelengths inside each bin (midpoints of sub-intervals).
+
+    **Arguments:**
+
+    - `edges`: (N + 1,) bin edges; `samples`: wavelengths per bin (static).
+    - `bins`: the bins to sample (static, e.g. `OpticsStructure.beam_bins`);
+      default every bin.
 
     **Returns:**
 
-    `(wavelengths (N * samples,), bin index (N * samples,))`, bin-major.
+    `(wavelengths (B * samples,), bin index (B * samples,))`, bin-major, over
+    the B bins sampled; the indices are into the full grid.
     """
-    lo, width = edges[:-1], edges[1:] - edges[:-1]
+    index = np.arange(edges.shape[0] - 1) if bins is None else np.asarray(bins, np.int64)
+    lo, width = edges[:-1][index], (edges[1:] - edges[:-1])[index]
     frac = (jnp.arange(samples, dtype=edges.dtype) + 0.5) / samples
     wl = (lo[:, None] + frac[None, :] * width[:, None]).reshape(-1)
-    bins = jnp.repeat(jnp.arange(lo.shape[0], dtype=jnp.int32), samples)
-    return wl, bins
+    return wl, jnp.asarray(np.repeat(index, samples), jnp.int32)
 
 
 def beam_rays(structure, data, params, b: int, wavelengths, bins):
     """Every ray-wavelength of beam `b`: origins, directions, columns and power.
 
-    The beam's `power` is split over bins in proportion to its spectrum times the
-    bin width, then equally over its rays and over the wavelengths given in a bin.
+    The beam's `power` is split over all bins of the grid in proportion to its
+    spectrum times the bin width, then equally over its rays and over the
+    wavelengths given in a bin. A bin that `bins` leaves out is not traced and
+    its share is not emitted: none, when it is dark (`dark_bins`), so the traced
+    rows still carry `power` in total.
 
     **Arguments:**
 
     - `b`: the beam's index in `structure.optics.beam_names` (static).
     - `wavelengths`, `bins`: (W,) the wavelengths traced and the bin of each
-      (e.g. from `sample_wavelengths`); every bin must appear at least once.
+      (e.g. from `sample_wavelengths`).
 
     **Returns:**
 
@@ -468,6 +607,10 @@ def median_filter(data, values):
 def beam_light(structure, data, params, world, folded):
     """The XYZ every texel reflects of the light all beams deposit: (X, 3) (pure).
 
+    Each beam is traced in its `OpticsStructure.beam_bins` only; the caller
+    vouches that its dropped bins are still dark for `params` (`render` checks
+    with `check_dark_bins`, `fit` keeps the bins of a free spectrum).
+
     **Arguments:**
 
     - `world`: the scene's `World`; `folded`: `materials.fold`'s result (its
@@ -477,7 +620,10 @@ def beam_light(structure, data, params, world, folded):
     area = _texel_area(data, world)
     total = jnp.zeros((structure.texel_count, 3), world.tri.dtype)
     for b in range(len(o.beam_names)):
-        wl, bins = sample_wavelengths(data["edges"], o.beam_samples[b])
+        traced = o.traced_bins(b, structure.grid.bins)
+        if not traced:  # a beam dark in every bin emits nothing
+            continue
+        wl, bins = sample_wavelengths(data["edges"], o.beam_samples[b], traced)
         origins, dirs, column, power = beam_rays(structure, data, params, b, wl, bins)
         n_table = dielectric.index_table(structure, params, wl)
         dep, _ = trace(

@@ -392,6 +392,22 @@ def _resolve_free(free: Sequence[Free], scenes: Sequence[Scene]) -> _Layout:
     )
 
 
+def _lit_beams(slots: tuple[_Slot, ...]) -> tuple[str, ...]:
+    """Beams whose free spectrum parameters may light a bin that was dark at load time.
+
+    A dark bin (`beams.dark_bins`) has tabulated data `<= 0`, so a free `scale`
+    (non-negative in a fit) keeps it dark; any other free key of a beam's
+    spectrum (its `values`) may not, and that beam is traced in every bin.
+    """
+    out = []
+    for slot in slots:
+        parts = slot.path.split(".")
+        if len(parts) == 4 and parts[0] == "beams" and parts[2] == "spectrum":
+            if parts[3] != "scale" and parts[1] not in out:
+                out.append(parts[1])
+    return tuple(out)
+
+
 def _set_free(params, slots: tuple[_Slot, ...], x):
     """Params with the free parameters' values taken from the flat vector `x`."""
     for s in slots:
@@ -771,6 +787,9 @@ def fit(
     scenes = [t.scene or scene for t in targets]
     names = [t.name or f"target {i}" for i, t in enumerate(targets)]
     layout = _resolve_free(free, scenes)
+    lit = _lit_beams(layout.slots)
+    if lit:
+        scenes = [s.keep_dark_bins(lit) for s in scenes]
     images = _target_images(targets, scenes, layout, noise)
     structures, groups, _ = _groups(scenes, images, [float(t.weight) for t in targets])
     slots = layout.slots

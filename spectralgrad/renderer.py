@@ -15,7 +15,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from .beams import beam_light
+from .beams import beam_light, check_dark_bins
 from .camera import camera_pass
 from .lightmap import Lightmap, compute_lightmap
 from .materials import evaluate_spectra, fold
@@ -89,6 +89,9 @@ def render(scene, params=None):
     recompiles. When only camera parameters changed since the last render of
     this scene, the lit textures are reused. Under a JAX transformation
     (`jax.grad`, `jax.jit`, ...) the full differentiable pipeline runs.
+    Concrete parameter values are checked not to light a bin that a beam does
+    not trace (`beams.check_dark_bins`); under a transformation they cannot be,
+    and the caller vouches for them (as `fit` does).
 
     **Arguments:**
 
@@ -98,6 +101,10 @@ def render(scene, params=None):
     **Returns:**
 
     A JAX array of shape (height, width, 3).
+
+    **Raises:**
+
+    `ConfigError` when a beam's spectrum would light a bin it does not trace.
     """
     params = scene.params if params is None else params
     leaves = jax.tree_util.tree_leaves(params)
@@ -108,6 +115,7 @@ def render(scene, params=None):
     if "lightmap" in cache and _same(cache["lighting"], lighting):
         lightmap = cache["lightmap"]
     else:
+        check_dark_bins(scene.structure, params)
         lightmap = _lightmap_jit(scene.structure, scene.data, params)
         cache["lightmap"], cache["lighting"] = lightmap, lighting
     return _camera_jit(scene.structure, scene.data, params, lightmap)
@@ -116,4 +124,6 @@ def render(scene, params=None):
 def render_uncached(scene, params=None):
     """Render with the single compiled function (no lightmap reuse)."""
     params = scene.params if params is None else params
+    if not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(params)):
+        check_dark_bins(scene.structure, params)
     return _render_jit(scene.structure, scene.data, params)

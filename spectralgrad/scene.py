@@ -16,6 +16,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import pathlib
 import tomllib
 from dataclasses import dataclass, field
@@ -26,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import accel, dielectric, fluorescence, geometry, observer, schema
-from .beams import OpticsStructure, beam_params
+from .beams import OpticsStructure, beam_params, dark_bins
 from .errors import ConfigError, suggest
 from .spectrum import SpectrumSpec, WavelengthGrid, evaluate_spectrum, parse_spectrum
 
@@ -148,6 +149,32 @@ class Scene:
     def replace(self, path: str, value) -> Scene:
         """A scene whose parameter at the dotted `path` has a new value."""
         return self.with_params(replace(self.params, path, value))
+
+    def keep_dark_bins(self, beams=None) -> Scene:
+        """A scene whose beams (all, or those named) are traced in every bin.
+
+        For parameter values that may light a bin that was dark at load time
+        (`fit` uses it for a beam whose spectrum data is free). Returns this
+        scene when nothing changes.
+
+        **Arguments:**
+
+        - `beams`: beam names (default: every beam).
+        """
+        o = self.structure.optics
+        n = self.structure.grid.bins
+        keep = set(o.beam_names if beams is None else beams)
+        bins = tuple(
+            tuple(range(n)) if name in keep else o.traced_bins(b, n)
+            for b, name in enumerate(o.beam_names)
+        )
+        if bins == tuple(o.traced_bins(b, n) for b in range(len(o.beam_names))):
+            return self
+        optics = dataclasses.replace(o, beam_bins=bins)
+        structure = dataclasses.replace(self.structure, optics=optics)
+        return Scene(
+            structure, self.data, self.params, self.config, self.base_dir, self.surface_names
+        )
 
 
 # --------------------------------------------------------------------------- paths
@@ -404,10 +431,15 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
             entry["fluorescence"] = {k: vec(fluo[k]) for k in fluorescence.GAUSSIAN_KEYS}
         params["materials"][name] = entry
     params["beams"] = {}
+    beam_dark, beam_bins = [], []
     for name, beam in cfg["beams"].items():
         params["beams"][name] = beam_params(beam) | {
             "spectrum": spectrum(beam["spectrum"], f"beams.{name}.spectrum")
         }
+        dark = dark_bins(spectra[-1][1], params["beams"][name]["spectrum"])
+        beam_dark.append(len(dark))
+        drop = set(dark) if cfg["render"]["drop_dark_bins"] else set()
+        beam_bins.append(tuple(i for i in range(grid.bins) if i not in drop))
 
     # Geometry: local triangles per object, in canonical vertex order.
     material_index = {m: i for i, m in enumerate(cfg["materials"])}
@@ -517,6 +549,8 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
             beam_samples=tuple(b["wavelength_samples"] for b in cfg["beams"].values()),
             beam_sigma=tuple(b["splat_sigma"] for b in cfg["beams"].values()),
             beam_median=tuple(b["median_filter"] for b in cfg["beams"].values()),
+            beam_bins=tuple(beam_bins),
+            beam_dark=tuple(beam_dark),
             glass_bounces=r["glass_bounces"],
         ),
         material_fluorescence=tuple(
@@ -621,6 +655,8 @@ def describe(scene: Scene) -> str:
     ]
     for name, runs, why in s.passes():
         lines.append(f"  {'run ' if runs else 'skip'}  {name}: {why}")
+        if runs and name.startswith("beam pass"):
+            lines += [f"          {line}" for line in s.optics.bin_lines(g.bins)]
     peak = estimated_peak_bytes(s)
     lines.append(f"estimated peak memory: {peak / 2**20:.0f} MiB")
     return "\n".join(lines)

@@ -223,6 +223,12 @@ RENDER = {
         low=1,
         high=64,
     ),
+    "drop_dark_bins": Field(
+        "bool",
+        True,
+        "trace each beam only in the bins its spectrum can emit into (a tabulated spectrum's "
+        "bins with data <= 0 are dropped; they carry no power)",
+    ),
 }
 
 CAMERA = {
