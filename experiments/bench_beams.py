@@ -2,6 +2,7 @@
 
     .venv/bin/python experiments/bench_beams.py [--repeats 5] [--rays 16 64 256 1024]
         [--wavelengths 8 32 128]
+    .venv/bin/python experiments/bench_beams.py --dark-bins [--bins 34 136]   # seconds
 
 Part 1 times the beam pass of configs/prism.toml (trace through the prism and
 splat into the lightmap, XYZ out; world building and spectra included), warm,
@@ -13,6 +14,12 @@ Part 2 traces a 60° N-BK7 prism at the F, d and C lines over incidence angles
 from 40° to 70° in float32 and prints the largest deviation error against
 `δ = θ1 + asin(n sin(A − asin(sin θ1 / n))) − A`, and the minimum-deviation error
 against `2 asin(n sin(A / 2)) − A`.
+
+Part 3 (`--dark-bins` runs only this part) times the beam pass of
+configs/prism_laser.toml, a 532 nm laser line from a CSV that is zero in all
+but one or two bins, with `render.drop_dark_bins` on and off, forward and
+forward + gradient, and prints both times and the ray-wavelengths traced. The
+lightmaps must agree (checked, relative 1e-5 in float32).
 
 Times are wall-clock; the host sometimes gives only one core's worth of CPU, so
 compare numbers from one run.
@@ -36,6 +43,7 @@ from spectralgrad.materials import evaluate_spectra, fold
 from spectralgrad.world import build_world
 
 CONFIG = pathlib.Path(__file__).resolve().parents[1] / "configs" / "prism.toml"
+LASER = CONFIG.with_name("prism_laser.toml")
 
 
 def _timed(f, *args, repeats):
@@ -46,6 +54,22 @@ def _timed(f, *args, repeats):
         jax.block_until_ready(f(*args))
         times.append(time.perf_counter() - t0)
     return statistics.median(times)
+
+
+def _beam_pass(scene):
+    """The jitted beam pass of a scene, and its value and gradient in the index coefficient."""
+    s, data = scene.structure, scene.data
+
+    def light(params):
+        world = build_world(s, data, params)
+        folded = fold(data["cmf"], evaluate_spectra(s, data, params))
+        return beams.beam_light(s, data, params, world, folded)
+
+    def loss(coef, params):
+        p = sg.replace(params, "materials.glass.index_coefficient", coef)
+        return jnp.sum(light(p)[:, 1] ** 2)
+
+    return jax.jit(light), jax.jit(jax.value_and_grad(loss))
 
 
 def bench_pass(rays_list, wl_list, repeats):
@@ -60,19 +84,7 @@ def bench_pass(rays_list, wl_list, repeats):
                     ("beams.sun.wavelength_samples", 1),
                 ],
             )
-            s, data = scene.structure, scene.data
-
-            def light(params, s=s, data=data):
-                world = build_world(s, data, params)
-                folded = fold(data["cmf"], evaluate_spectra(s, data, params))
-                return beams.beam_light(s, data, params, world, folded)
-
-            def loss(coef, params, s=s):
-                p = sg.replace(params, "materials.glass.index_coefficient", coef)
-                return jnp.sum(light(p)[:, 1] ** 2)
-
-            fwd = jax.jit(light)
-            grad = jax.jit(jax.value_and_grad(loss))
+            fwd, grad = _beam_pass(scene)
             coef = scene.params["materials"]["glass"]["index_coefficient"]
             t_f = _timed(fwd, scene.params, repeats=repeats)
             t_g = _timed(grad, coef, scene.params, repeats=repeats)
@@ -82,6 +94,34 @@ def bench_pass(rays_list, wl_list, repeats):
                 f"  {1e6 * t_f / n:10.2f}",
                 flush=True,
             )
+
+
+def bench_dark_bins(bins_list, repeats):
+    """The laser's beam pass with dark bins dropped and traced, on grids of each bin count."""
+    print(f"{LASER.name}: beam pass with render.drop_dark_bins on and off (float32)")
+    print("bins  drop   traced bins  ray-wl    forward ms  fwd+grad ms")
+    for n in bins_list:
+        lights = []
+        for drop in (True, False):
+            scene = sg.load_scene(LASER, [("wavelengths.bins", n), ("render.drop_dark_bins", drop)])
+            o = scene.structure.optics
+            traced = len(o.traced_bins(0, n))
+            ray_wl = o.beam_rays[0] * o.beam_samples[0] * traced
+            fwd, grad = _beam_pass(scene)
+            coef = scene.params["materials"]["glass"]["index_coefficient"]
+            t_f = _timed(fwd, scene.params, repeats=repeats)
+            t_g = _timed(grad, coef, scene.params, repeats=repeats)
+            lights.append(np.asarray(fwd(scene.params), np.float64))
+            print(
+                f"{n:4d}  {'on ' if drop else 'off'}  {traced:5d} of {n:<4d}  {ray_wl:6d}"
+                f"  {1e3 * t_f:10.1f}  {1e3 * t_g:11.1f}",
+                flush=True,
+            )
+        scale = np.abs(lights[1]).max()
+        diff = np.abs(lights[0] - lights[1]).max() / scale
+        print(f"      lightmaps on vs off: max difference {diff:.1e} of the brightest texel")
+        if diff > 1e-5:
+            raise SystemExit("dropping dark bins changed the beam's light")
 
 
 def deviation_error():
@@ -149,9 +189,15 @@ def main(argv=None):
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--rays", type=int, nargs="+", default=[16, 64, 256, 1024])
     p.add_argument("--wavelengths", type=int, nargs="+", default=[8, 32, 128])
+    p.add_argument(
+        "--dark-bins", action="store_true", help="only time the laser with dark bins on and off"
+    )
+    p.add_argument("--bins", type=int, nargs="+", default=[34], help="grids for --dark-bins")
     args = p.parse_args(argv)
-    deviation_error()
-    bench_pass(args.rays, args.wavelengths, args.repeats)
+    if not args.dark_bins:
+        deviation_error()
+        bench_pass(args.rays, args.wavelengths, args.repeats)
+    bench_dark_bins(args.bins, args.repeats)
 
 
 if __name__ == "__main__":

@@ -59,6 +59,15 @@ def test_bench_accel_small(capsys):
 
 
 @pytest.mark.slow
+def test_bench_beams_dark_bins(capsys):
+    load("bench_beams").main(["--dark-bins", "--repeats", "1"])
+    out = capsys.readouterr().out
+    assert "1 of 34" in out and " 384 " in out  # the laser's bin, 96 rays x 4 samples
+    assert "34 of 34" in out and " 13056 " in out
+    assert "lightmaps on vs off: max difference" in out
+
+
+@pytest.mark.slow
 def test_stability_quick(tmp_path):
     rows = load("stability").main(["--quick", "--out", str(tmp_path)])
     assert len(rows) == 1
