@@ -168,7 +168,14 @@ def _specular(structure, data, params, world, lightmap, folded, origins, dirs, h
 
 
 def _shade_through_glass(structure, data, params, world, lightmap, folded, origins, dirs):
-    """`shade` where the scene has dielectrics (see the module docstring)."""
+    """`shade` where the scene has dielectrics (see the module docstring).
+
+    Each bounce after the first, and the outer reflection, runs under a
+    `lax.cond` on whether any ray of the chunk still needs it: rays are in tile
+    order, so most chunks of a view with a little glass in it stop after one
+    nearest hit instead of paying for `glass_bounces + 2` (both branches are
+    differentiable; under `vmap` the conds become selects and everything runs).
+    """
     o = structure.optics
     edges = data["edges"]
     central = 0.5 * (edges[:1] + edges[-1:])
@@ -176,45 +183,62 @@ def _shade_through_glass(structure, data, params, world, lightmap, folded, origi
     is_glass = jnp.asarray([m is not None for m in o.index_models])
     fresnel = jnp.asarray(o.fresnel)
     eps = structure.ray_eps
+    clusters = data.get("clusters")
     n = origins.shape[0]
-    throughput = jnp.ones((n,), origins.dtype)
-    alive = jnp.ones((n,), bool)
-    last = jnp.full((n,), -1, jnp.int32)
-    acc = jnp.zeros_like(origins)
-    for b in range(o.glass_bounces + 1):
-        hit = raycast.nearest_hit(
-            origins, dirs, world.tri, eps, skip=last, clusters=data.get("clusters")
-        )
+
+    def shade_hit(o_, d_, hit):
+        return _shade_hit(structure, data, params, world, lightmap, folded, o_, d_, hit)
+
+    def bounce(state, final: bool):
+        origins, dirs, throughput, alive, last, acc = state
+        hit = raycast.nearest_hit(origins, dirs, world.tri, eps, skip=last, clusters=clusters)
         idx = jnp.where(hit.valid, hit.index, 0)
         m = data["tri_material"][idx]
         glass = is_glass[m] & hit.valid
-        seen = _shade_hit(structure, data, params, world, lightmap, folded, origins, dirs, hit)
+        seen = shade_hit(origins, dirs, hit)
         acc = acc + jnp.where(alive & ~glass, throughput, 0)[:, None] * seen
-        if b == o.glass_bounces:
-            break
+        if final:
+            return (origins, dirs, throughput, alive & False, last, acc), None
         act = dielectric.interact(dirs, world.normal[idx], n_central[m], fresnel[m])
         points = origins + hit.t[:, None] * dirs
-        if b == 0:  # the outer reflection
-            rhit = raycast.nearest_hit(
-                points,
-                act.reflected,
-                world.tri,
-                eps,
-                skip=hit.index,
-                clusters=data.get("clusters"),
-            )
-            rm = data["tri_material"][jnp.where(rhit.valid, rhit.index, 0)]
-            rseen = _shade_hit(
-                structure, data, params, world, lightmap, folded, points, act.reflected, rhit
-            )
-            weight = jnp.where(alive & glass & ~act.tir & ~is_glass[rm], act.reflectance, 0)
-            acc = acc + (throughput * weight)[:, None] * rseen
+        refl = (points, act, hit, glass, alive, throughput)
         throughput = throughput * jnp.where(glass, act.transmittance, 1)
         alive = alive & glass
-        origins = points
         dirs = jnp.where(glass[:, None], act.direction, dirs)
-        last = hit.index
-    return acc
+        return (points, dirs, throughput, alive, hit.index, acc), refl
+
+    def reflection(acc, refl):
+        """The outer reflection at the first glass surface (one more nearest hit)."""
+        points, act, hit, glass, alive, throughput = refl
+        rhit = raycast.nearest_hit(
+            points, act.reflected, world.tri, eps, skip=hit.index, clusters=clusters
+        )
+        rm = data["tri_material"][jnp.where(rhit.valid, rhit.index, 0)]
+        rseen = shade_hit(points, act.reflected, rhit)
+        weight = jnp.where(alive & glass & ~act.tir & ~is_glass[rm], act.reflectance, 0)
+        return acc + (throughput * weight)[:, None] * rseen
+
+    state = (
+        origins,
+        dirs,
+        jnp.ones((n,), origins.dtype),
+        jnp.ones((n,), bool),
+        jnp.full((n,), -1, jnp.int32),
+        jnp.zeros_like(origins),
+    )
+    state, refl = bounce(state, final=o.glass_bounces == 0)
+    if refl is not None:
+        acc = jax.lax.cond(jnp.any(refl[3]), lambda a: reflection(a, refl), lambda a: a, state[-1])
+        state = state[:-1] + (acc,)
+    for b in range(1, o.glass_bounces + 1):
+        final = b == o.glass_bounces
+        state = jax.lax.cond(
+            jnp.any(state[3]),
+            lambda s, final=final: bounce(s, final)[0],
+            lambda s: s,
+            state,
+        )
+    return state[-1]
 
 
 def camera_pass(structure, data, params, world: World, lightmap: Lightmap, folded):

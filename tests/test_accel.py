@@ -76,5 +76,7 @@ def test_scene_renders_and_differentiates_the_same_with_and_without_clusters(tmp
         loss = lambda p, scene=scene: jnp.sum(sg.render(scene, p) ** 2)  # noqa: E731
         g = jax.grad(loss)(scene.params)
         grads.append(np.asarray(g["lights"]["lamp"]["position"]))
-    np.testing.assert_array_equal(images[0], images[1])
+    # The same hits; the two scans fuse their arithmetic differently, so t, u
+    # and v may differ in the last bit.
+    np.testing.assert_allclose(images[0], images[1], rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(grads[0], grads[1], rtol=1e-12)
