@@ -98,7 +98,7 @@ def sweeps(scene, quick: bool) -> tuple[dict, list[dict]]:
             "render.texel_density": 16.0,
             "render.supersampling": 3,
         }
-        grid = [{"wavelengths.bins": 14}, {"render.texel_density": 4.0}]
+        grid = [{}, {"wavelengths.bins": 14}, {"render.texel_density": 4.0}]
         base = {"render.width": 64, "render.height": 48}
         return ref, [(g, {**base, **g}) for g in grid]
     ref = {
@@ -115,7 +115,7 @@ def sweeps(scene, quick: bool) -> tuple[dict, list[dict]]:
         "render.texel_density": float(scene.config["render"]["texel_density"]),
         "render.supersampling": s.supersampling,
     }
-    grid = []
+    grid = [{}]  # the defaults themselves
     for bins in (10, 21, 42, 84):
         grid.append({"wavelengths.bins": bins})
     for density in (5.0, 10.0, 20.0, 40.0):
@@ -127,9 +127,15 @@ def sweeps(scene, quick: bool) -> tuple[dict, list[dict]]:
         grid.append({"render.texel_density": density, "render.supersampling": ss})
     if has_beams:
         beams = scene.config.get("beams", {})
-        for name in beams:
-            for rays in (64, 256, 1024):
-                grid.append({f"beams.{name}.rays": rays})
+        for name, b in beams.items():
+            rays = int(b.get("rays", 64))
+            sigma = float(b.get("splat_sigma", 1.0))
+            # The reference traces 16x the default rays (beam noise falls with rays).
+            ref[f"beams.{name}.rays"] = 16 * rays
+            for r in (rays // 4, rays // 2, 2 * rays, 4 * rays):
+                grid.append({f"beams.{name}.rays": max(r, 1)})
+            for sg_ in (0.5 * sigma, 2 * sigma):
+                grid.append({f"beams.{name}.splat_sigma": sg_})
     return ref, [(g, {**default, **g}) for g in grid]
 
 
@@ -166,6 +172,15 @@ def main(argv=None):
     front = pareto(points)
     for pt in points:
         pt["pareto"] = pt in front
+    default = next(pt for pt in points if not pt["varied"])
+    beaten_by = [
+        q
+        for q in points
+        if q["warm_s"] <= default["warm_s"]
+        and q["de_mean"] <= default["de_mean"]
+        and q is not default
+        and (q["warm_s"], q["de_mean"]) != (default["warm_s"], default["de_mean"])
+    ]
 
     name = pathlib.Path(args.config).stem
     args.out.mkdir(parents=True, exist_ok=True)
@@ -193,10 +208,18 @@ def main(argv=None):
         print(
             f"{vals}  {pt['first_s']:>8.3f} {pt['warm_s']:>8.3f} {pt['de_mean']:>8.3f} "
             f"{pt['de_p95']:>8.3f} {pt['rel_rmse']:>9.4f}  {'*' if pt['pareto'] else ''}"
+            f"{'  <- defaults' if pt is default else ''}"
+        )
+    if not beaten_by:
+        print("defaults: on the Pareto front")
+    else:
+        print(
+            "defaults: NOT on the Pareto front; beaten in time and mean ΔE2000 by "
+            + "; ".join(str(q["varied"]) for q in beaten_by)
         )
     series: dict[str, list] = {}
     for pt in points:
-        label = "+".join(short[k] for k in sorted(pt["varied"]))
+        label = "+".join(short[k] for k in sorted(pt["varied"])) or "defaults"
         series.setdefault(label, []).append((pt["warm_s"], pt["de_mean"]))
     loglog_plot(
         args.out / f"time_vs_error_{name}.png",

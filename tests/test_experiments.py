@@ -21,11 +21,13 @@ def load(name):
 def test_time_vs_error_quick(tmp_path, capsys):
     load("time_vs_error").main([ROOM, "--quick", "--repeats", "1", "--out", str(tmp_path)])
     result = json.loads((tmp_path / "time_vs_error_room.json").read_text())
-    assert len(result["points"]) == 2
+    assert len(result["points"]) == 3
     assert any(p["pareto"] for p in result["points"])
+    assert result["points"][0]["varied"] == {}  # the defaults are a point of the sweep
+    assert "defaults:" in capsys.readouterr().out
     assert all(p["de_mean"] > 0 and p["warm_s"] > 0 for p in result["points"])
     assert (tmp_path / "time_vs_error_room.png").stat().st_size > 1000
-    assert "Pareto" not in capsys.readouterr().err
+
 
 
 def test_bench_render_small(capsys):
