@@ -89,7 +89,7 @@ def sweeps(scene, quick: bool) -> tuple[dict, list[dict]]:
     """The reference settings and the list of settings to try, for a loaded scene."""
     s = scene.structure
     w, h = s.width, s.height
-    has_beams = getattr(s, "beam_count", 0) > 0
+    has_beams = bool(s.optics.beam_names)
     if quick:
         ref = {
             "render.width": 64,
@@ -136,7 +136,36 @@ def sweeps(scene, quick: bool) -> tuple[dict, list[dict]]:
                 grid.append({f"beams.{name}.rays": max(r, 1)})
             for sg_ in (0.5 * sigma, 2 * sigma):
                 grid.append({f"beams.{name}.splat_sigma": sg_})
-    return ref, [(g, {**default, **g}) for g in grid]
+    # Render each distinct setting once (a variation equal to the defaults is
+    # the defaults; a combination may repeat a single knob's setting).
+    out, seen = [], []
+    for g in grid:
+        setting = {**default, **g}
+        if setting not in seen:
+            seen.append(setting)
+            out.append((g, setting))
+    return ref, out
+
+
+def plot(points: list[dict], front: list[dict], name: str, out: pathlib.Path) -> None:
+    """The time-against-error plot: a series per varied knob, the defaults drawn
+    last (on top), the Pareto front as a line."""
+    keys = sorted({k for pt in points for k in pt["setting"]})
+    short = {k: k.split(".")[-1] for k in keys}
+    series: dict[str, list] = {}
+    for pt in points:
+        if pt["varied"]:
+            label = "+".join(short[k] for k in sorted(pt["varied"]))
+            series.setdefault(label, []).append((pt["warm_s"], pt["de_mean"]))
+    series["defaults"] = [(pt["warm_s"], pt["de_mean"]) for pt in points if not pt["varied"]]
+    loglog_plot(
+        out / f"time_vs_error_{name}.png",
+        series,
+        "warm render time (s)",
+        "mean dE2000",
+        title=f"{name}: time against error",
+        highlight={"Pareto front": [(p["warm_s"], p["de_mean"]) for p in front]},
+    )
 
 
 def main(argv=None):
@@ -145,7 +174,14 @@ def main(argv=None):
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--quick", action="store_true", help="tiny smoke run (seconds)")
     p.add_argument("--out", type=pathlib.Path, default=OUT)
+    p.add_argument("--replot", action="store_true", help="redraw the plot from the last run's JSON")
     args = p.parse_args(argv)
+    if args.replot:
+        name = pathlib.Path(args.config).stem
+        points = json.loads((args.out / f"time_vs_error_{name}.json").read_text())["points"]
+        front = sorted((pt for pt in points if pt["pareto"]), key=lambda pt: pt["warm_s"])
+        plot(points, front, name, args.out)
+        return
 
     import spectralgrad as sg
 
@@ -217,18 +253,7 @@ def main(argv=None):
             "defaults: NOT on the Pareto front; beaten in time and mean ΔE2000 by "
             + "; ".join(str(q["varied"]) for q in beaten_by)
         )
-    series: dict[str, list] = {}
-    for pt in points:
-        label = "+".join(short[k] for k in sorted(pt["varied"])) or "defaults"
-        series.setdefault(label, []).append((pt["warm_s"], pt["de_mean"]))
-    loglog_plot(
-        args.out / f"time_vs_error_{name}.png",
-        series,
-        "warm render time (s)",
-        "mean ΔE2000",
-        title=f"{name}: time against error",
-        highlight={"Pareto front": [(p["warm_s"], p["de_mean"]) for p in front]},
-    )
+    plot(points, front, name, args.out)
     print(f"wrote {args.out / f'time_vs_error_{name}.json'} and .png")
 
 
