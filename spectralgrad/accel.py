@@ -36,8 +36,9 @@ __all__ = [
 CLUSTER_SIZE = 32
 PACKET_SIZE = 512
 # Cluster culling beats brute force from about this many triangles on this
-# machine (`experiments/bench_accel.py` measures the crossing point).
-ACCELERATE_ABOVE = 512
+# machine: `experiments/bench_accel.py` (640x480, idle 2 cores) measured 0.50x
+# at 92 triangles and 1.56x at 332; the log-linear crossing is near 200.
+ACCELERATE_ABOVE = 200
 
 
 def build_clusters(tri: np.ndarray, size: int = CLUSTER_SIZE) -> np.ndarray:
