@@ -495,7 +495,10 @@ class _Problem(eqx.Module):
             def one(d, p, structure=structure):
                 return render_image(structure, d, _set_free(p, self.slots, x))
 
-            images = jax.vmap(one)(data, params)
+            # The variants one after another (`lax.map`, not `vmap`): under vmap
+            # the renderer's `lax.cond`s (glass bounces only some rays need)
+            # become selects that run every branch, 3x slower on the prism.
+            images = jax.lax.map(lambda dp, one=one: one(*dp), (data, params))
             diff = (images - target) * jnp.sqrt(weight).astype(images.dtype)[:, None, None, None]
             out.append(apply_operators(ops, diff).reshape(-1))
         r = jnp.concatenate(out).astype(x.dtype)
