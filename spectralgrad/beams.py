@@ -29,9 +29,10 @@ dielectric surfaces per ray. The first non-dielectric surface a ray reaches
 absorbs it and, when the ray meets its lit (front) side, receives its power.
 
 Splatting (`splat`): a deposit's power goes to the texels of the triangle hit
-through a Gaussian in texel space (sigma `splat_sigma` texels, cut at 5 sigma,
-the cut-off subtracted so the kernel is continuous), its weights renormalised
-over the texels of that triangle so that no energy is created or lost. Dividing
+through a Gaussian in texel space (sigma `splat_sigma` texels, cut at 3 sigma,
+less its tangent at the cut so that the kernel and its slope are continuous),
+its weights renormalised over the texels of that triangle so that no energy is
+created or lost. Dividing
 by the texel's area and the bin's width gives spectral irradiance, which the
 material's folded response
 (`materials.Folded.response`) turns into the XYZ added to the lightmap. It is
@@ -81,7 +82,9 @@ EVENT_KINDS = (
     "bounce_limit",
 )
 _NONE, _REFRACT, _REFLECT, _TIR, _ABSORB, _ESCAPE, _LIMIT = range(7)
-_CUTOFF = 5.0  # the splat kernel's radius in sigmas
+# The splat kernel's radius in sigmas: 36 texels at sigma 1. A 5-sigma cut took
+# 100 texels and 2.5x the splat time for 1 % of the Gaussian's mass.
+_CUTOFF = 3.0
 DARK_SHARE = 1e-9  # the largest share of a beam's power a dropped bin may carry
 
 
@@ -504,10 +507,13 @@ def _texel_area(data, world):
 def splat_weights(data, index, u, v, sigma: float):
     """Texels and weights of the Gaussian splat kernel at points of triangles.
 
-    The kernel is `exp(−r² / 2σ²) − exp(−c² / 2)` for `r < c σ` (c = 5), with `r`
-    the distance in texels from the point to a texel's centre, over the texels of
-    the same triangle whose lower corner lies in it (`i / res_s + j / res_t <= 1`),
-    then normalised to sum to one. Differentiable in `u` and `v`.
+    The kernel is `g(ρ²) − g(c²) − g'(c²) (ρ² − c²)` with `g(s) = exp(−s / 2)`,
+    `ρ = r / σ < c` (c = 3) and `r` the distance in texels from the point to a
+    texel's centre: the Gaussian less its tangent (in ρ²) at the cut, so that
+    the kernel and its slope both vanish there and the splat is C¹ in where a
+    ray lands. It runs over the texels of the same triangle whose lower corner
+    lies in it (`i / res_s + j / res_t <= 1`), normalised to sum to one.
+    Differentiable in `u` and `v`.
 
     **Arguments:**
 
@@ -516,7 +522,7 @@ def splat_weights(data, index, u, v, sigma: float):
 
     **Returns:**
 
-    `(texels (P, K), weights (P, K))`, K = (2 ceil(5 σ))²; unused entries have
+    `(texels (P, K), weights (P, K))`, K = (2 ceil(3 σ))²; unused entries have
     weight 0 (and texel 0).
     """
     h = int(math.ceil(_CUTOFF * sigma))
@@ -535,7 +541,8 @@ def splat_weights(data, index, u, v, sigma: float):
     dy = j.astype(dtype) - y[:, None, None]
     r2 = (dx * dx + dy * dy) / (sigma * sigma)
     floor = math.exp(-0.5 * _CUTOFF**2)
-    w = jnp.maximum(jnp.exp(-0.5 * r2) - floor, 0)
+    # Minus the tangent at the cut (g' = -g / 2): zero value and zero slope there.
+    w = jnp.maximum(jnp.exp(-0.5 * r2) - floor * (1 + 0.5 * (_CUTOFF**2 - r2)), 0)
     rs_, rt_ = rs[:, None, None], rt[:, None, None]
     inside = (i >= 0) & (i < rs_) & (j >= 0) & (j < rt_)
     inside &= i * rt_ + j * rs_ <= rs_ * rt_  # lower corner in the triangle

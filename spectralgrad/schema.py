@@ -450,7 +450,7 @@ BEAM = {
     "splat_sigma": Field(
         "float",
         1.0,
-        "width of the Gaussian splat kernel (cut at 5 sigma)",
+        "width of the Gaussian splat kernel (cut at 3 sigma)",
         "texels",
         low=0.5,
         high=16.0,

@@ -439,7 +439,8 @@ def test_image_gradient_wrt_index_parameters_matches_central_differences():
     grad = jax.grad(loss)(scene.params)
     loss = jax.jit(loss)
     for path, h in [
-        ("materials.glass.index_coefficient", 1e-6),
+        # Smaller steps drown in float64 rounding: the gradient is ~1e-5 of the loss.
+        ("materials.glass.index_coefficient", 1e-5),
         ("materials.glass.base_index", 1e-7),
     ]:
         g = float(sg.get_by_path(grad, path))

@@ -29,7 +29,6 @@ def test_time_vs_error_quick(tmp_path, capsys):
     assert (tmp_path / "time_vs_error_room.png").stat().st_size > 1000
 
 
-
 def test_bench_render_small(capsys):
     load("bench_render").main(
         [
