@@ -27,6 +27,11 @@ def main(argv=None):
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--json")
+    p.add_argument(
+        "--breakdown",
+        action="store_true",
+        help="also time the camera pass's nearest hit alone and the pass without specular",
+    )
     args = p.parse_args(argv)
 
     t0 = time.perf_counter()
@@ -85,12 +90,49 @@ def main(argv=None):
         "warm_full_s": t_full,
         "peak_rss_mib": peak,
     }
+    if args.breakdown:
+        rows.update(breakdown(st, data, params, lightmap, timed))
     width = max(map(len, rows))
     for k, v in rows.items():
         print(f"{k:<{width}}  {v:.4g}" if isinstance(v, float) else f"{k:<{width}}  {v}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=2)
+
+
+def breakdown(st, data, params, lightmap, timed) -> dict:
+    """Camera-only time split: primary nearest hits alone, and the pass with
+    every material's specular switched off (so texture lookup and filtering)."""
+    import dataclasses
+
+    import jax.numpy as jnp
+
+    from spectralgrad import camera, raycast, renderer
+    from spectralgrad.world import build_world
+
+    @jax.jit
+    def nearest(data, params):
+        world = build_world(st, data, params)
+        o, d = camera.generate_rays(st.width, st.height, st.supersampling, params["camera"])
+
+        def one(args):
+            hit = raycast.nearest_hit(
+                args[0], args[1], world.tri, st.ray_eps, clusters=data.get("clusters")
+            )
+            return hit.t
+
+        return jnp.sum(raycast.chunked_map(one, (o, d), st.chunk))
+
+    plain = dataclasses.replace(
+        st, material_has_specular=tuple(False for _ in st.material_has_specular)
+    )
+    no_spec = jax.jit(lambda d, p, lm: renderer.camera_only(plain, d, p, lm))
+    jax.block_until_ready(nearest(data, params))
+    jax.block_until_ready(no_spec(data, params, lightmap))
+    return {
+        "warm_primary_nearest_hit_s": timed(lambda: nearest(data, params)),
+        "warm_camera_without_specular_s": timed(lambda: no_spec(data, params, lightmap)),
+    }
 
 
 if __name__ == "__main__":

@@ -43,10 +43,18 @@ def test_bench_render_small(capsys):
             "render.texel_density=4",
             "--set",
             "render.supersampling=1",
+            "--breakdown",
         ]
     )
     out = capsys.readouterr().out
-    for key in ("compile_s", "first_render_s", "warm_camera_only_s", "peak_rss_mib"):
+    for key in (
+        "compile_s",
+        "first_render_s",
+        "warm_camera_only_s",
+        "peak_rss_mib",
+        "warm_primary_nearest_hit_s",
+        "warm_camera_without_specular_s",
+    ):
         assert key in out
 
 
