@@ -395,7 +395,9 @@ def test_cli_ctrl_c_writes_the_fit_so_far(tmp_path):
     # Tolerances of zero never terminate: the fit runs until interrupted.
     cfg = _fit_config(
         tmp_path,
-        extra="[solver]\nrtol = 0.0\natol = 0.0\nmax_steps = 100000\npatience = 100000\n",
+        # A step takes about a millisecond on this tiny scene: the limits must
+        # outlast the wait for the first checkpoint even on a loaded machine.
+        extra="[solver]\nrtol = 0.0\natol = 0.0\nmax_steps = 1000000000\npatience = 1000000000\n",
         free=(
             '[[free]]\npath = "lights.lamp.spectrum.center"\ninitial = 500.0\n'
             "bounds = [480.0, 640.0]\n"
