@@ -50,6 +50,11 @@ def atomic_write(path):
     os.close(fd)
     try:
         yield pathlib.Path(tmp)
+        # mkstemp makes the file private (0600); give it the mode a plain
+        # open() would have, as the user's umask allows.
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):

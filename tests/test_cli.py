@@ -162,3 +162,16 @@ def test_the_compilation_cache_directory_follows_the_environment(monkeypatch, tm
     monkeypatch.delenv("SPECTRALGRAD_XLA_CACHE")
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "c"))
     assert cache.cache_dir() == tmp_path / "c" / "spectralgrad" / "xla"
+
+
+def test_outputs_get_the_mode_a_plain_open_would_give(tmp_path):
+    # Written atomically through mkstemp (0600), renamed with the umask's mode.
+    from spectralgrad import io as sgio
+
+    old = os.umask(0o022)
+    try:
+        sgio.write_image(tmp_path / "a.npy", np.zeros((2, 2, 3)))
+    finally:
+        os.umask(old)
+    assert (tmp_path / "a.npy").stat().st_mode & 0o777 == 0o644
+    assert [p.name for p in tmp_path.iterdir()] == ["a.npy"]  # no temporary left behind
