@@ -412,6 +412,10 @@ def test_cli_ctrl_c_writes_the_fit_so_far(tmp_path):
         stderr=subprocess.PIPE,
         text=True,
         env=env,
+        # A shell without job control starts background jobs with SIGINT
+        # ignored, and Python then installs no KeyboardInterrupt handler: give
+        # the child the default disposition, as a terminal would.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     try:
         deadline = time.monotonic() + 300
