@@ -428,10 +428,11 @@ def test_cli_ctrl_c_writes_the_fit_so_far(tmp_path):
         else:
             pytest.fail("the fit never checkpointed")
         proc.send_signal(signal.SIGINT)
-        _, stderr = proc.communicate(timeout=300)
+        _, stderr = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
             proc.kill()
+        proc.communicate()  # close the pipes even when the test fails
     assert proc.returncode == 130, stderr
     result = json.loads((out / "result.json").read_text())
     assert result["interrupted"] is True and result["converged"] is False
