@@ -405,18 +405,23 @@ def test_cli_ctrl_c_writes_the_fit_so_far(tmp_path):
     )
     out = tmp_path / "out"
     env = dict(os.environ, JAX_PLATFORMS="cpu")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "spectralgrad.cli", "fit", str(cfg), "-o", str(out)],
-        cwd=REPO,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=env,
-        # A shell without job control starts background jobs with SIGINT
-        # ignored, and Python then installs no KeyboardInterrupt handler: give
-        # the child the default disposition, as a terminal would.
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
-    )
+    # A shell without job control starts background jobs with SIGINT ignored,
+    # and an ignored disposition is inherited, so Python in the child would
+    # install no KeyboardInterrupt handler. A Python-level handler here is
+    # reset to the default by exec, which is what a terminal gives the child.
+    # (No preexec_fn: forking a process that runs JAX threads warns.)
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "spectralgrad.cli", "fit", str(cfg), "-o", str(out)],
+            cwd=REPO,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+    finally:
+        signal.signal(signal.SIGINT, old)
     try:
         deadline = time.monotonic() + 300
         while time.monotonic() < deadline:
