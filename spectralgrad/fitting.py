@@ -548,6 +548,14 @@ def _loss_of(state):
     return info.f
 
 
+def _rebuild_state(solver, fn, y, args, leaves):
+    """The solver state from its array leaves, the static part traced anew
+    from `_template` (inside a jit, so it costs nothing at run time)."""
+    dynamic, static = eqx.partition(_template(solver, fn, y, args), eqx.is_array)
+    treedef = jax.tree_util.tree_structure(dynamic)
+    return eqx.combine(jax.tree_util.tree_unflatten(treedef, leaves), static)
+
+
 @eqx.filter_jit
 def _step_state(solver, fn, y, args, leaves):
     """One solver step on array leaves (the static part is rebuilt in the trace).
@@ -560,9 +568,7 @@ def _step_state(solver, fn, y, args, leaves):
     `(y, leaves, done, result, loss)`: the last accepted point, the new state,
     whether the solver stops, optimistix's result and the loss at `y`.
     """
-    dynamic, static = eqx.partition(_template(solver, fn, y, args), eqx.is_array)
-    treedef = jax.tree_util.tree_structure(dynamic)
-    state = eqx.combine(jax.tree_util.tree_unflatten(treedef, leaves), static)
+    state = _rebuild_state(solver, fn, y, args, leaves)
     new_y, new_state, _ = solver.step(fn, y, args, {}, state, _TAGS)
     done, result = solver.terminate(fn, y, args, {}, new_state, _TAGS)
     finite = jnp.all(jnp.isfinite(y))
@@ -576,9 +582,7 @@ def _state_jacobian(solver, fn, y, args, leaves):
     """The residual and Jacobian (in `y`) that a least-squares solver's state
     holds for its last accepted point: the state keeps the linearised residual,
     so materialising it compiles only the tangent half of the renderer."""
-    dynamic, static = eqx.partition(_template(solver, fn, y, args), eqx.is_array)
-    treedef = jax.tree_util.tree_structure(dynamic)
-    state = eqx.combine(jax.tree_util.tree_unflatten(treedef, leaves), static)
+    state = _rebuild_state(solver, fn, y, args, leaves)
     return state.f_info.residual, state.f_info.jac.as_matrix()
 
 
