@@ -51,17 +51,15 @@ def _tile_grid(width: int, height: int, supersampling: int):
     return -(-rows // th), -(-cols // tw), th, tw
 
 
-def generate_rays(width: int, height: int, supersampling: int, cam):
-    """Primary rays through a regular sub-pixel grid, in tile order.
+def image_plane(width: int, height: int, supersampling: int, cam):
+    """Image-plane coordinates of the sub-pixel grid, in tile order.
 
-    Rays are ordered tile by tile (`TILE` sub-pixels each, row-major inside a
-    tile), so consecutive rays are neighbours in the image: packets of them
-    form narrow cones, which is what cluster culling (`accel`) needs. The grid
-    is padded to whole tiles; `assemble_image` undoes the order and the padding.
+    Ray `i` runs along `forward + x[i] * right + y[i] * up` (see `generate_rays`
+    for the order and the padding).
 
     **Returns:**
 
-    `(origins, directions)`, each (tiles * tile size, 3), unit directions.
+    `(x, y, (forward, right, up))`: (N,) coordinates and the camera basis.
     """
     ss = supersampling
     n_ty, n_tx, th, tw = _tile_grid(width, height, ss)
@@ -75,6 +73,22 @@ def generate_rays(width: int, height: int, supersampling: int, cam):
     px = jnp.broadcast_to((sub_x + 0.5) / ss, (n_ty, n_tx, th, tw)).reshape(-1)
     x = (2 * px / width - 1) * half * aspect
     y = (1 - 2 * py / height) * half
+    return x, y, (forward, right, up)
+
+
+def generate_rays(width: int, height: int, supersampling: int, cam):
+    """Primary rays through a regular sub-pixel grid, in tile order.
+
+    Rays are ordered tile by tile (`TILE` sub-pixels each, row-major inside a
+    tile), so consecutive rays are neighbours in the image: packets of them
+    form narrow cones, which is what cluster culling (`accel`) needs. The grid
+    is padded to whole tiles; `assemble_image` undoes the order and the padding.
+
+    **Returns:**
+
+    `(origins, directions)`, each (tiles * tile size, 3), unit directions.
+    """
+    x, y, (forward, right, up) = image_plane(width, height, supersampling, cam)
     d = _normalise(forward + x[:, None] * right + y[:, None] * up)
     o = jnp.broadcast_to(cam["position"], d.shape)
     return o, d
@@ -127,22 +141,39 @@ def _shade_hit(structure, data, params, world, lightmap, folded, origins, dirs, 
 
 def _specular(structure, data, params, world, lightmap, folded, origins, dirs, hit, ti, tw):
     """Phong's `Ks I (V.R)^n` per ray, summed over lights, shadowed by the
-    lightmap's per-light visibility read at the hit's texels `ti` with weights `tw`.
-
-    Written per light on per-component (R,) arrays: XLA:CPU vectorises those
-    far better than (R, L, 3) ones. `V.R = 2 (N.L)(N.V) - L.V` needs no
-    reflected vector.
-    """
+    lightmap's per-light visibility read at the hit's texels `ti` with weights `tw`."""
     idx = jnp.where(hit.valid, hit.index, 0)
     normal = shading_normal(world, idx, hit.u, hit.v, structure.any_smooth)
-    n = [normal[:, k] for k in range(3)]
-    v = [-dirs[:, k] for k in range(3)]
-    point = [origins[:, k] + hit.t * dirs[:, k] for k in range(3)]
-    ndotv = n[0] * v[0] + n[1] * v[1] + n[2] * v[2]
     m = data["tri_material"][idx]
-    shin = folded.shininess[m]
     vis = jnp.einsum("rk,rkl->rl", tw, lightmap.visibility[ti])
-    out = jnp.zeros_like(origins)
+    colour = folded.specular[m]  # (R, L, 3)
+    spec = _specular_terms(
+        structure,
+        params,
+        [normal[:, k] for k in range(3)],
+        [dirs[:, k] for k in range(3)],
+        [origins[:, k] + hit.t * dirs[:, k] for k in range(3)],
+        folded.shininess[m],
+        [vis[:, k] for k in range(structure.light_count)],
+        [[colour[:, k, c] for c in range(3)] for k in range(structure.light_count)],
+    )
+    return jnp.stack(spec, axis=-1)
+
+
+def _specular_terms(structure, params, n, d, point, shininess, vis, colour):
+    """The specular XYZ per ray, on per-component (R,) arrays (lists of them).
+
+    XLA:CPU vectorises (R,) arrays far better than (R, L, 3) ones. `V.R = 2
+    (N.L)(N.V) - L.V` needs no reflected vector; `x^n` is `exp(n log x)`, which
+    XLA:CPU runs about 4x faster than its `pow`.
+
+    **Arguments:** the shading normal `n`, ray direction `d` and hit `point`
+    (3 arrays each), the Phong exponent, per-light visibility (L arrays) and
+    per-light specular colour (L lists of 3 arrays: `C @ (Ks I_l)`).
+    """
+    v = [-c for c in d]
+    ndotv = n[0] * v[0] + n[1] * v[1] + n[2] * v[2]
+    out = [0.0, 0.0, 0.0]
     for k, (name, kind) in enumerate(zip(structure.light_names, structure.light_kinds)):
         p = params["lights"][name]
         if kind == "point":
@@ -152,7 +183,7 @@ def _specular(structure, data, params, world, lightmap, folded, origins, dirs, h
             safe = jnp.where(ok, d2, 1)
             inv = jnp.where(ok, jax.lax.rsqrt(safe), 0)
             ldir = [c * inv for c in vec]
-            fall = jnp.where(ok, 1 / safe, 0)
+            fall = inv * inv
         else:
             w = -p["direction"]
             w = w / jnp.sqrt(jnp.sum(w * w))
@@ -162,8 +193,9 @@ def _specular(structure, data, params, world, lightmap, folded, origins, dirs, h
         ldotv = ldir[0] * v[0] + ldir[1] * v[1] + ldir[2] * v[2]
         vdotr = 2 * ndotl * ndotv - ldotv
         lit = (ndotl > 0) & (vdotr > 0)
-        spec = jnp.where(lit, jnp.where(lit, vdotr, 1) ** shin, 0) * fall * vis[:, k]
-        out = out + spec[:, None] * folded.specular[m, k]
+        power = jnp.exp(shininess * jnp.log(jnp.where(lit, vdotr, 1)))
+        spec = jnp.where(lit, power, 0) * fall * vis[k]
+        out = [out[c] + spec * colour[k][c] for c in range(3)]
     return out
 
 
@@ -245,13 +277,137 @@ def camera_pass(structure, data, params, world: World, lightmap: Lightmap, folde
     """Render the (H, W, 3) linear sRGB image (pure, jit-safe, chunked over rays)."""
     cam = params["camera"]
     h, w, ss = structure.height, structure.width, structure.supersampling
+    if not structure.optics.any_dielectric and data.get("clusters") is None:
+        rgb = _pinhole_pass(structure, data, params, world, lightmap, folded)
+        return rgb.reshape(h, ss, w, ss, 3).mean(axis=(1, 3))
+    # Glass, or a scene large enough for cluster culling.
     origins, dirs = generate_rays(w, h, ss, cam)
 
     def chunk(args):
         o, d = args
         return shade(structure, data, params, world, lightmap, folded, o, d)
 
-    xyz = raycast.chunked_map(chunk, (origins, dirs), structure.chunk)
-    xyz = assemble_image(xyz, w, h, ss)
-    rgb = jnp.einsum("ij,hwj->hwi", data["xyz_to_rgb"], xyz)
-    return rgb * cam["exposure"]
+    xyz = assemble_image(raycast.chunked_map(chunk, (origins, dirs), structure.chunk), w, h, ss)
+    return jnp.einsum("ij,hwj->hwi", data["xyz_to_rgb"], xyz) * cam["exposure"]
+
+
+def _pinhole_pass(structure, data, params, world, lightmap, folded):
+    """(H * ss, W * ss, 3) linear sRGB per camera ray, row-major, for scenes
+    without glass whose nearest hits are brute force.
+
+    Primary visibility is `raycast.pinhole_hit` (edge functions, no division).
+    The pass runs in three loops over (at least two) chunks of rays: nearest
+    hit and texel corners; every gather (texels, per-triangle normal and
+    material); the shading arithmetic. Each loop's results are written out
+    (XLA never fuses across a loop), which keeps it from fusing gathers into
+    the arithmetic (a fused loop with a gather in it
+    does not vectorise, and is repeated for each output channel). Everything is
+    on per-component (R,) arrays. The result is the same function of the
+    parameters as `shade`'s.
+    """
+    cam = params["camera"]
+    ss = structure.supersampling
+    h, w = structure.height * ss, structure.width * ss
+    forward, right, up = basis = camera_basis(cam)
+    dtype = forward.dtype
+    half = jnp.tan(jnp.deg2rad(cam["fov"]) / 2)
+    # Rays row-major, in `n_chunks` equal chunks (the last padded with copies of
+    # the last ray); every loop below takes and gives (n_chunks, size) arrays, so
+    # nothing is copied between them.
+    n = h * w
+    n_chunks = max(2, -(-n // structure.chunk))
+    size = -(-n // n_chunks)
+    ray = jnp.minimum(jnp.arange(n_chunks * size, dtype=jnp.int32), n - 1).reshape(n_chunks, size)
+    col, row = (ray % w).astype(dtype), (ray // w).astype(dtype)
+    x = (2 * (col + 0.5) / w - 1) * half * (w / h)
+    y = (1 - 2 * (row + 0.5) / h) * half
+    eye = cam["position"]
+    layout = (data["res_s"], data["res_t"], data["offset"])
+
+    def direction(x, y):
+        d = [forward[c] + x * right[c] + y * up[c] for c in range(3)]
+        inv = jax.lax.rsqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        return [c * inv for c in d]
+
+    def visible(args):
+        x, y = args
+        d = jnp.stack(direction(x, y), axis=-1)
+        hit = raycast.pinhole_hit(eye, basis, x, y, d, world.tri, structure.ray_eps)
+        idx = jnp.where(hit.valid, hit.index, 0)
+        row0, rs, fu, fv = geometry.texel_corners(layout, idx, hit.u, hit.v)
+        return hit, row0, rs, fu, fv
+
+    hit, row0, rs, fu, fv = jax.lax.map(visible, (x, y))
+
+    table = lightmap.table()  # (3 + L, X)
+    m_t = data["tri_material"]
+    n_lights = structure.light_count
+    specular = structure.any_specular and n_lights > 0
+    per_tri = {}
+    if specular:
+        per_tri["shininess"] = folded.shininess[m_t]
+        per_tri["colour"] = folded.specular[m_t].reshape(-1, 3 * n_lights).T  # (3L, T)
+        per_tri["normal"] = world.normal.T  # (3, T)
+        if structure.any_smooth:
+            per_tri["vertex_normals"] = world.vertex_normals.reshape(-1, 9).T  # (9, T)
+            per_tri["smooth"] = world.smooth
+    channels = 3 + n_lights if specular else 3
+
+    def fetch(args):
+        hit, row0, rs, fu, fv = args
+        valid = hit.valid
+        idx = jnp.where(valid, hit.index, 0)
+        fu0, fv0 = jnp.where(valid, 1 - fu, 0), 1 - fv
+        corners = ((row0, fu0 * fv0), (row0 + 1, fu * fv0), (row0 + rs, fu0 * fv))
+        corners += ((row0 + rs + 1, jnp.where(valid, fu, 0) * fv),)
+        texels = [sum(wt * table[c][i] for i, wt in corners) for c in range(channels)]
+        if not specular:
+            return texels, {}
+        got = {
+            "shininess": per_tri["shininess"][idx],
+            "colour": [col[idx] for col in per_tri["colour"]],
+            "normal": _shading_normal_soa(per_tri, idx, hit.u, hit.v),
+        }
+        return texels, got
+
+    texels, got = jax.lax.map(fetch, (hit, row0, rs, fu, fv))
+    m = data["xyz_to_rgb"]
+    exposure = cam["exposure"]
+
+    def light(args):
+        texels, got, t, x, y = args
+        xyz = texels[:3]
+        if specular:
+            d = direction(x, y)
+            spec = _specular_terms(
+                structure,
+                params,
+                got["normal"],
+                d,
+                [eye[c] + t * d[c] for c in range(3)],
+                got["shininess"],
+                texels[3:],
+                [got["colour"][3 * k : 3 * k + 3] for k in range(n_lights)],
+            )
+            xyz = [xyz[c] + spec[c] for c in range(3)]
+        return tuple(
+            (m[r, 0] * xyz[0] + m[r, 1] * xyz[1] + m[r, 2] * xyz[2]) * exposure for r in range(3)
+        )
+
+    rgb = jax.lax.map(light, (texels, got, hit.t, x, y))
+    return jnp.stack([c.reshape(-1)[:n] for c in rgb], axis=-1).reshape(h, w, 3)
+
+
+def _shading_normal_soa(per_tri, idx, u, v):
+    """`world.shading_normal` on per-component arrays, from channel-major tables."""
+    flat = [per_tri["normal"][c][idx] for c in range(3)]
+    if "vertex_normals" not in per_tri:
+        return flat
+    vn = per_tri["vertex_normals"]
+    b = (1 - u - v, u, v)
+    interp = [sum(b[j] * vn[3 * j + c][idx] for j in range(3)) for c in range(3)]
+    sq = interp[0] ** 2 + interp[1] ** 2 + interp[2] ** 2
+    ok = sq > 0
+    inv = jnp.where(ok, jax.lax.rsqrt(jnp.where(ok, sq, 1)), 0)
+    smooth = per_tri["smooth"][idx]
+    return [jnp.where(smooth, interp[c] * inv, flat[c]) for c in range(3)]

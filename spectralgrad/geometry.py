@@ -35,6 +35,7 @@ __all__ = [
     "primitive",
     "rotation_matrix",
     "texel_coordinates",
+    "texel_corners",
     "texture_layout",
     "transform",
     "transform_normals",
@@ -552,6 +553,34 @@ def texture_layout(tri_world: np.ndarray, density: float, max_res: int = 512) ->
     return TextureLayout(res_s, res_t, offset, texel_tri, texel_s, texel_t)
 
 
+def texel_corners(layout_arrays, tri_index, s, t):
+    """`texel_coordinates` unstacked: the corner `(i, j)`, the row length and the fractions.
+
+    **Returns:**
+
+    `(row0, res_s, fu, fv)`: the flat index of corner `(i, j)` (the others are
+    `row0 + 1`, `row0 + res_s`, `row0 + res_s + 1`), the triangle's texels per
+    row, and the bilinear fractions along `s` and `t`.
+    """
+    res_s, res_t, offset = (jnp.asarray(a) for a in layout_arrays)
+    s, t = _float(s), _float(t)
+    dtype = jnp.result_type(s, t)
+    s, t = jnp.broadcast_arrays(s.astype(dtype), t.astype(dtype))
+    rs, rt = res_s[tri_index].astype(jnp.int32), res_t[tri_index].astype(jnp.int32)
+    base = offset[tri_index].astype(jnp.int32)
+
+    def axis(x, res):
+        x = jnp.where(jnp.isfinite(x), x, 0)  # e.g. a missed ray's coordinates
+        size = res.astype(dtype)
+        u = jnp.clip(x * size - 0.5, 0, size - 1)
+        i = jnp.clip(jnp.floor(u).astype(jnp.int32), 0, res - 2)
+        return i, u - i.astype(dtype)
+
+    i, fu = axis(s, rs)
+    j, fv = axis(t, rt)
+    return base + j * rs + i, rs, fu, fv
+
+
 def texel_coordinates(layout_arrays, tri_index, s, t) -> tuple[jnp.ndarray, jnp.ndarray]:
     """The four texels and bilinear weights for a point of a triangle.
 
@@ -572,23 +601,8 @@ def texel_coordinates(layout_arrays, tri_index, s, t) -> tuple[jnp.ndarray, jnp.
     `(i, j)`, `(i + 1, j)`, `(i, j + 1)`, `(i + 1, j + 1)`, and weights in the dtype of
     `s` and `t`.
     """
-    res_s, res_t, offset = (jnp.asarray(a) for a in layout_arrays)
-    s, t = _float(s), _float(t)
-    dtype = jnp.result_type(s, t)
-    s, t = jnp.broadcast_arrays(s.astype(dtype), t.astype(dtype))
-    rs, rt = res_s[tri_index].astype(jnp.int32), res_t[tri_index].astype(jnp.int32)
-    base = offset[tri_index].astype(jnp.int32)
-
-    def axis(x, res):
-        x = jnp.where(jnp.isfinite(x), x, 0)  # e.g. a missed ray's coordinates
-        size = res.astype(dtype)
-        u = jnp.clip(x * size - 0.5, 0, size - 1)
-        i = jnp.clip(jnp.floor(u).astype(jnp.int32), 0, res - 2)
-        return i, u - i.astype(dtype)
-
-    i, fu = axis(s, rs)
-    j, fv = axis(t, rt)
-    row0, row1 = base + j * rs + i, base + (j + 1) * rs + i
+    row0, rs, fu, fv = texel_corners(layout_arrays, tri_index, s, t)
+    row1 = row0 + rs
     indices = jnp.stack([row0, row0 + 1, row1, row1 + 1], axis=-1)
     weights = jnp.stack([(1 - fu) * (1 - fv), fu * (1 - fv), (1 - fu) * fv, fu * fv], axis=-1)
     return indices, weights

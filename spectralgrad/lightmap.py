@@ -31,10 +31,23 @@ class Lightmap(NamedTuple):
     - `xyz`: (X, 3) the colour each texel reflects (ambient + diffuse, plus any
       splatted beam light).
     - `visibility`: (X, L) the fraction of each light that reaches the texel.
+    - `planar`: optional (3 + L, X) copy of both, channel-major (see `table`).
     """
 
     xyz: jax.Array
     visibility: jax.Array
+    planar: jax.Array | None = None
+
+    def table(self) -> jax.Array:
+        """(3 + L, X): `xyz` and `visibility` per texel, one row per channel.
+
+        What the camera pass reads: a channel's texels are contiguous, so its
+        gathers and the arithmetic on them vectorise. `renderer` stores it with
+        the lit textures (`planar`), so camera-only renders do not transpose.
+        """
+        if self.planar is not None:
+            return self.planar
+        return jnp.concatenate([self.xyz.T, self.visibility.T], axis=0)
 
 
 def _safe_norm(v):

@@ -26,7 +26,7 @@ import numpy as np
 
 from . import accel
 
-__all__ = ["Hit", "intersect", "nearest_hit", "occluded", "chunked_map"]
+__all__ = ["Hit", "intersect", "nearest_hit", "pinhole_hit", "occluded", "chunked_map"]
 
 
 class Hit(NamedTuple):
@@ -236,6 +236,140 @@ def nearest_hit(origin, direction, tri, tmin: float, skip=None, clusters=None) -
     if skip is None:
         skip = jnp.full(origin.shape[:1], -1, jnp.int32)
     index, t, u, v = _nearest(origin, direction, tri, skip, clusters, float(tmin))
+    return Hit(index=index, t=t, u=u, v=v)
+
+
+def _cross3(a, b):
+    return jnp.stack(
+        [
+            a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+            a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+            a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
+        ],
+        axis=-1,
+    )
+
+
+def _pinhole_constants(eye, basis, tri, tol):
+    """Per triangle, the edge functions of rays from `eye` through the image plane.
+
+    With the triangle's corners relative to the eye as the columns of `P`, a ray
+    direction `d` is `P @ lam` with `lam = adj(P) d / det P`: the ray meets the
+    triangle's plane at `d / sum(lam)`, in front of the eye and inside the
+    triangle exactly when every `lam_i >= 0` and `sum(lam) > 0`. With `d = F + x R
+    + y U`, each `lam_i` and their sum `w` are affine in the image-plane `(x, y)`:
+    three coefficients each. `tol` widens each edge by that fraction of the
+    barycentric range (`lam_i + tol w >= 0`), like Möller–Trumbore's edge
+    tolerance. Zero-area triangles, and triangles whose plane holds the eye (seen
+    edge-on), get all-zero coefficients and are never hit.
+
+    **Returns:**
+
+    (T, 4, 3): rows `lam_0 + tol w`, `lam_1 + tol w`, `lam_2 + tol w`, `w`, each as
+    `(constant, x coefficient, y coefficient)`.
+    """
+    p = tri - eye
+    p0, p1, p2 = p[:, 0], p[:, 1], p[:, 2]
+    adj = jnp.stack([_cross3(p1, p2), _cross3(p2, p0), _cross3(p0, p1)], axis=1)  # (T, 3, 3)
+    det = jnp.sum(p0 * adj[:, 0], axis=-1)
+    size = jnp.sqrt(jnp.sum(p0 * p0, -1) * jnp.sum(p1 * p1, -1) * jnp.sum(p2 * p2, -1))
+    ok = jnp.abs(det) > 1e-12 * size
+    k = jnp.where(ok[:, None, None], adj / jnp.where(ok, det, 1)[:, None, None], 0)
+    w = jnp.sum(k, axis=1)
+    k = jnp.concatenate([k + tol * w[:, None], w[:, None]], axis=1)  # (T, 4, 3)
+    return k @ jnp.stack(basis, axis=1)  # dot with (F, R, U): (T, 4, 3)
+
+
+def _pinhole_impl(eye, directions, tri, x, y, basis, tmin):
+    """Nearest hit of rays from one eye through image-plane points: the forward pass."""
+    eye, directions, tri, x, y, basis = jax.lax.stop_gradient((eye, directions, tri, x, y, basis))
+    dtype = x.dtype
+    tol = 16 * jnp.finfo(dtype).eps
+    k = _pinhole_constants(eye, basis, tri, tol)
+    f, r, up = basis
+    length = jnp.sqrt(sum((f[c] + x * r[c] + y * up[c]) ** 2 for c in range(3)))
+    wmax = length / tmin if tmin > 0 else jnp.full_like(x, jnp.inf)  # t > tmin  <=>  w < wmax
+
+    def step(carry, xs):
+        best_w, best_i = carry
+        i, ki = xs
+        e0 = ki[0, 0] + ki[0, 1] * x + ki[0, 2] * y
+        e1 = ki[1, 0] + ki[1, 1] * x + ki[1, 2] * y
+        e2 = ki[2, 0] + ki[2, 1] * x + ki[2, 2] * y
+        w = ki[3, 0] + ki[3, 1] * x + ki[3, 2] * y
+        hit = (e0 >= 0) & (e1 >= 0) & (e2 >= 0) & (w > best_w) & (w < wmax)
+        return (jnp.where(hit, w, best_w), jnp.where(hit, i, best_i)), None
+
+    n = x.shape[0]
+    init = (jnp.zeros((n,), dtype), jnp.full((n,), -1, jnp.int32))
+    ids = jnp.arange(tri.shape[0], dtype=jnp.int32)
+    (w, index), _ = jax.lax.scan(step, init, (ids, k), unroll=UNROLL)
+    valid = index >= 0
+    safe = jnp.where(valid, index, 0)
+    # The chosen triangle's barycentrics from its own edge functions.
+    a, b = [k[safe, e, 0] + k[safe, e, 1] * x + k[safe, e, 2] * y for e in (1, 2)]
+    inv = 1 / jnp.where(valid, w, 1)
+    return (
+        index,
+        jnp.where(valid, length * inv, 0),
+        jnp.where(valid, a * inv - tol, 0),
+        jnp.where(valid, b * inv - tol, 0),
+    )
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(6,))
+def _pinhole(eye, directions, tri, x, y, basis, tmin):
+    return _pinhole_impl(eye, directions, tri, x, y, basis, tmin)
+
+
+@_pinhole.defjvp
+def _pinhole_jvp(tmin, primals, tangents):
+    # As for `_nearest`: the choice is piecewise constant; t, u, v move with the
+    # chosen triangle's Möller–Trumbore intersection along the given directions.
+    eye, directions, tri = primals[:3]
+    d_eye, d_directions, d_tri = tangents[:3]
+    index, t, u, v = _pinhole_impl(*primals, tmin)
+    valid = index >= 0
+    safe = jnp.where(valid, index, 0)
+
+    def chosen(o, d, tr):
+        a = tr[safe, 0]
+        t, u, v, _ = intersect(o, d, a, tr[safe, 1] - a, tr[safe, 2] - a)
+        return tuple(jnp.where(valid, q, 0) for q in (t, u, v))
+
+    origin = jnp.broadcast_to(eye, directions.shape)
+    d_origin = jnp.broadcast_to(d_eye, directions.shape)
+    _, (dt, du, dv) = jax.jvp(chosen, (origin, directions, tri), (d_origin, d_directions, d_tri))
+    d_index = np.zeros(index.shape, dtype=jax.dtypes.float0)
+    return (index, t, u, v), (d_index, dt, du, dv)
+
+
+def pinhole_hit(eye, basis, x, y, directions, tri, tmin: float) -> Hit:
+    """The nearest triangle hit by rays that all start at `eye` (a pinhole camera).
+
+    Rasterisation's test instead of Möller–Trumbore's: per triangle, three edge
+    functions and the inverse depth are affine in the image-plane coordinates,
+    so a ray-triangle test is 8 multiply-adds and no division (about 4x faster
+    than `nearest_hit`'s scan on the room at 640 x 480). The barycentrics come
+    from the same edge functions. Derivatives are those of `nearest_hit`: the
+    chosen triangle's Möller–Trumbore intersection along `directions`.
+
+    **Arguments:**
+
+    - `eye`: (3,) the rays' common origin.
+    - `basis`: `(forward, right, up)`, each (3,): ray `i` runs along `forward +
+      x[i] * right + y[i] * up`.
+    - `x`, `y`: (R,) image-plane coordinates.
+    - `directions`: (R, 3) those directions normalised (what `t` is measured in,
+      and what gradients flow through).
+    - `tri`: (T, 3, 3) triangle vertices; `tmin`: hits closer than this are ignored.
+
+    **Returns:**
+
+    A `Hit`, like `nearest_hit`'s.
+    """
+    sg = jax.lax.stop_gradient
+    index, t, u, v = _pinhole(eye, directions, tri, sg(x), sg(y), sg(tuple(basis)), float(tmin))
     return Hit(index=index, t=t, u=u, v=v)
 
 

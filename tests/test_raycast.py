@@ -97,3 +97,97 @@ def test_chunked_map_equals_unchunked():
     x = jnp.arange(10.0)[:, None] * jnp.ones((1, 3))
     out = raycast.chunked_map(lambda a: a * 2 + 1, x, 4)
     np.testing.assert_array_equal(np.asarray(out), np.asarray(x * 2 + 1))
+
+
+def _pinhole_rays(eye, forward, right, up, n, seed, spread=1.2):
+    rng = np.random.default_rng(seed)
+    x = jnp.asarray(rng.uniform(-spread, spread, n))
+    y = jnp.asarray(rng.uniform(-spread, spread, n))
+    d = forward + x[:, None] * right + y[:, None] * up
+    d = d / jnp.linalg.norm(d, axis=1, keepdims=True)
+    return x, y, d
+
+
+def _random_soup(seed):
+    """Triangles all around an eye at the origin: in front, behind, straddling
+    its plane, through it, tiny and huge, plus zero-area ones."""
+    rng = np.random.default_rng(seed)
+    centres = rng.uniform(-6, 6, (60, 1, 3))
+    sizes = rng.choice([0.01, 0.5, 3.0, 30.0], (60, 1, 1))
+    tri = centres + sizes * rng.normal(size=(60, 3, 3))
+    tri[0] = [[-5.0, -5.0, 0.0], [5.0, -5.0, 0.0], [0.0, 5.0, 0.0]]  # holds the eye: edge-on
+    tri[1] = [[1.0, 1.0, 2.0], [2.0, 2.0, 2.0], [3.0, 3.0, 2.0]]  # zero area
+    tri[2] = [[1.0, 1.0, 2.0], [1.0, 1.0, 2.0], [1.0, 1.0, 2.0]]  # a point
+    return jnp.asarray(tri)
+
+
+def test_pinhole_hit_equals_moller_trumbore_everywhere():
+    """The edge-function kernel finds the same nearest triangle, t, u and v as the
+    general scan, for rays in every direction of the eye's half-space, triangles
+    on both sides of the eye, edge-on and zero-area ones (float64)."""
+    eye = jnp.zeros(3)
+    forward, right, up = jnp.eye(3)[2], jnp.eye(3)[0], jnp.eye(3)[1]
+    for seed in range(3):
+        tri = _random_soup(seed)
+        x, y, d = _pinhole_rays(eye, forward, right, up, 4000, seed, spread=3.0)
+        a = raycast.nearest_hit(jnp.broadcast_to(eye, d.shape), d, tri, 1e-6)
+        b = raycast.pinhole_hit(eye, (forward, right, up), x, y, d, tri, 1e-6)
+        assert int(jnp.sum(a.index >= 0)) > 1000  # the test sees many hits
+        np.testing.assert_array_equal(np.asarray(b.index), np.asarray(a.index))
+        for p, q in ((b.t, a.t), (b.u, a.u), (b.v, a.v)):
+            np.testing.assert_allclose(np.asarray(p), np.asarray(q), rtol=1e-9, atol=1e-9)
+
+
+def test_pinhole_hit_respects_tmin_and_a_tilted_camera():
+    eye = jnp.array([0.3, -0.2, -1.0])
+    forward = jnp.array([0.1, 0.2, 1.0]) / jnp.linalg.norm(jnp.array([0.1, 0.2, 1.0]))
+    right = jnp.cross(forward, jnp.array([0.0, 1.0, 0.0]))
+    right = right / jnp.linalg.norm(right)
+    up = jnp.cross(right, forward)
+    x, y, d = _pinhole_rays(eye, forward, right, up, 500, 7, spread=0.4)
+    o = jnp.broadcast_to(eye, d.shape)
+    for tmin in (1e-6, 1.5):  # 1.5 skips the first plane (t = 1 along z) for most rays
+        a = raycast.nearest_hit(o, d, TRI, tmin)
+        b = raycast.pinhole_hit(eye, (forward, right, up), x, y, d, TRI, tmin)
+        np.testing.assert_array_equal(np.asarray(b.index), np.asarray(a.index))
+        np.testing.assert_allclose(np.asarray(b.t), np.asarray(a.t), rtol=1e-9, atol=1e-12)
+    assert int(jnp.sum(b.index == 1)) > int(jnp.sum(a.index == 0))
+
+
+def test_pinhole_rays_through_a_shared_edge_hit():
+    """Watertight like `nearest_hit`: rays through a quad's diagonal (float32)."""
+    quad = jnp.array(
+        [
+            [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]],
+            [[1.0, 1.0, 0.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]],
+        ],
+        jnp.float32,
+    )
+    eye = jnp.array([0.5, 0.5, -1.0], jnp.float32)
+    f, r, u = (jnp.asarray(v, jnp.float32) for v in np.eye(3)[[2, 0, 1]])
+    s = jnp.linspace(-0.5, 0.5, 1001, dtype=jnp.float32)
+    x, y = s, -s  # the image of the diagonal from (1, 0) to (0, 1)
+    d = f + x[:, None] * r + y[:, None] * u
+    d = d / jnp.linalg.norm(d, axis=1, keepdims=True)
+    hit = raycast.pinhole_hit(eye, (f, r, u), x, y, d, quad, 1e-6)
+    assert bool(jnp.all(hit.index >= 0))
+
+
+def test_pinhole_hit_gradients_match_central_differences():
+    """Through the eye, the ray directions and the triangles (float64)."""
+    forward, right, up = jnp.eye(3)[2], jnp.eye(3)[0], jnp.eye(3)[1]
+    x0, y0 = jnp.array([0.2, 0.31]), jnp.array([0.3, 0.22])
+
+    def f(eye, tri):
+        d = forward + x0[:, None] * right + y0[:, None] * up
+        d = d / jnp.linalg.norm(d, axis=1, keepdims=True)
+        hit = raycast.pinhole_hit(eye, (forward, right, up), x0, y0, d, tri, 1e-6)
+        return jnp.sum(hit.t + 2 * hit.u + 3 * hit.v)
+
+    eye0 = np.array([0.01, -0.02, -1.0])
+    g = jax.grad(f, argnums=(0, 1))(jnp.asarray(eye0), TRI)
+    fd_eye = central_difference(lambda e: f(e, TRI), eye0, 1e-6)
+    fd_tri = central_difference(lambda t: f(jnp.asarray(eye0), t), np.asarray(TRI), 1e-6)
+    np.testing.assert_allclose(g[0], fd_eye, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(g[1], fd_tri, rtol=1e-7, atol=1e-9)
+    assert np.abs(np.asarray(g[1])).max() > 0.1

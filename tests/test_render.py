@@ -338,3 +338,71 @@ def test_smooth_shading_approaches_the_analytic_sphere(tmp_path):
         errors[smooth] = np.abs(y - expected)[inside & (idx >= 0)].mean()
     assert errors[True] < 0.005 * _y_of_constant(scene)
     assert errors[True] < errors[False] / 3, errors
+
+
+def test_the_pinhole_camera_pass_equals_the_general_ray_caster(tmp_path):
+    """The camera pass of a glass-free brute-force scene (edge functions, three
+    chunked loops, channel-major texels) renders what the general path renders:
+    Möller–Trumbore nearest hits and `shade`, with specular from a point and a
+    directional light, smooth and flat normals, supersampling and a missed
+    background (float64, rtol 1e-10). Its gradient with respect to the camera and
+    a light agrees too."""
+    import trimesh
+
+    from spectralgrad import camera
+
+    trimesh.creation.icosphere(subdivisions=1, radius=1.0).export(tmp_path / "ball.ply")
+    cfg = plane_scene(
+        **{
+            "render.width": 24,
+            "render.height": 18,
+            "render.supersampling": 2,
+            "render.chunk": 256,
+            "render.acceleration": "none",
+            "camera.position": [0.5, 6.0, 5.0],
+            "lights.sun": {
+                "type": "directional",
+                "direction": [-0.3, -1.0, -0.2],
+                "spectrum": 1.0,
+                "intensity": 2.0,
+            },
+            "materials.shiny": {"diffuse": 0.3, "specular": 0.6, "shininess": 30.0},
+            "materials.grey": {"diffuse": 0.5, "specular": 0.2, "shininess": 8.0},
+            "objects.ball": {
+                "type": "mesh",
+                "file": str(tmp_path / "ball.ply"),
+                "material": "shiny",
+                "smooth": True,
+                "position": [0.0, 1.0, 0.0],
+            },
+            "objects.floor.scale": 6.0,
+        }
+    )
+    scene = sg.load_scene(cfg)
+    st, data = scene.structure, scene.data
+    assert data.get("clusters") is None and not st.optics.any_dielectric
+
+    lm = render_mod._lightmap_jit(st, data, scene.params)  # fixed: only the camera pass differs
+
+    @jax.jit
+    def general(params):
+        world, folded = render_mod._prepare(st, data, params)
+        o, d = camera.generate_rays(st.width, st.height, st.supersampling, params["camera"])
+        xyz = camera.shade(st, data, params, world, lm, folded, o, d)
+        img = camera.assemble_image(xyz, st.width, st.height, st.supersampling)
+        return jnp.einsum("ij,hwj->hwi", data["xyz_to_rgb"], img) * params["camera"]["exposure"]
+
+    @jax.jit
+    def fast(params):
+        return render_mod.camera_only(st, data, params, lm)
+
+    slow_img = np.asarray(general(scene.params))
+    assert (slow_img == 0).all(axis=-1).any() and slow_img.max() > 0.05  # background, highlights
+    np.testing.assert_allclose(np.asarray(fast(scene.params)), slow_img, rtol=1e-10, atol=1e-13)
+    # Gradients of the camera pass (the specular term moves with the lights).
+    g_fast = jax.jit(jax.grad(lambda p: jnp.sum(fast(p) ** 2)))(scene.params)
+    g_slow = jax.jit(jax.grad(lambda p: jnp.sum(general(p) ** 2)))(scene.params)
+    for a, b in ((g_fast["camera"], g_slow["camera"]), (g_fast["lights"], g_slow["lights"])):
+        for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+            np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-8, atol=1e-12)
+    assert np.abs(np.asarray(g_fast["lights"]["lamp"]["position"])).max() > 0
