@@ -507,7 +507,9 @@ def canonical_vertex_order(tri: np.ndarray) -> np.ndarray:
     return ((first[:, None] + np.arange(3)) % 3).astype(np.int32)
 
 
-def texture_layout(tri_world: np.ndarray, density: float, max_res: int = 512) -> TextureLayout:
+def texture_layout(
+    tri_world: np.ndarray, density: float | np.ndarray, max_res: int | np.ndarray = 512
+) -> TextureLayout:
     """Allocate a texel grid for every triangle, sized by its world edge lengths.
 
     `res_s = clip(ceil(|b - a| * density), 2, max_res)`, likewise `res_t` along
@@ -517,8 +519,10 @@ def texture_layout(tri_world: np.ndarray, density: float, max_res: int = 512) ->
     **Arguments:**
 
     - `tri_world`: `(T, 3, 3)` world-space triangle corners.
-    - `density`: texels per world unit, positive.
-    - `max_res`: the most texels along one edge, at least 2.
+    - `density`: texels per world unit, positive and finite: one number for every
+      triangle, or a `(T,)` array of one per triangle.
+    - `max_res`: the most texels along one edge, an integer of at least 2: one for
+      every triangle, or a `(T,)` array.
 
     **Returns:**
 
@@ -529,10 +533,16 @@ def texture_layout(tri_world: np.ndarray, density: float, max_res: int = 512) ->
         raise ValueError(f"triangles must have shape (T, 3, 3), got {tri.shape}")
     if not np.isfinite(tri).all():
         raise ValueError("triangles must be finite")
-    if not (math.isfinite(density) and density > 0):
-        raise ValueError(f"texel density must be positive, got {density}")
-    if max_res < 2:
-        raise ValueError(f"max_res must be at least 2, got {max_res}")
+    density = _per_triangle(density, len(tri), "texel density")
+    bad = ~(np.isfinite(density) & (density > 0))
+    if bad.any():
+        raise ValueError(f"texel density must be positive and finite, got {density[bad][0]:g}")
+    max_res = _per_triangle(max_res, len(tri), "max_res")
+    top = np.iinfo(np.int32).max
+    bad = ~(np.isfinite(max_res) & (max_res == np.round(max_res)) & (max_res >= 2))
+    bad |= max_res > top
+    if bad.any():
+        raise ValueError(f"max_res must be an integer from 2 to {top}, got {max_res[bad][0]:g}")
     e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
     len1, len2 = np.linalg.norm(e1, axis=-1), np.linalg.norm(e2, axis=-1)
     res_s = np.clip(np.ceil(len1 * density), 2, max_res).astype(np.int32)
@@ -550,6 +560,19 @@ def texture_layout(tri_world: np.ndarray, density: float, max_res: int = 512) ->
     texel_s = (local % rs + 0.5) / rs
     texel_t = (local // rs + 0.5) / rt
     return TextureLayout(res_s, res_t, offset, texel_tri, texel_s, texel_t)
+
+
+def _per_triangle(value, count: int, name: str) -> np.ndarray:
+    """A scalar or `(T,)` argument of `texture_layout` as a `(T,)` float64 array."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number or an array of numbers, got {value!r}") from None
+    if arr.ndim == 0:
+        return np.full(count, float(arr))
+    if arr.shape != (count,):
+        raise ValueError(f"{name} must be a number or have shape ({count},), got {arr.shape}")
+    return arr
 
 
 def texel_coordinates(layout_arrays, tri_index, s, t) -> tuple[jnp.ndarray, jnp.ndarray]:

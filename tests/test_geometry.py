@@ -318,13 +318,52 @@ def test_texture_layout_counts_and_centres():
     assert (layout.texel_t < 1).all()
 
 
+def test_texture_layout_takes_a_density_and_cap_per_triangle():
+    # Edges |b - a| and |c - a| (exact in binary): (3, 0.5), (1.25, 2), (0.25, 0.125), (10, 4).
+    tri = np.array(
+        [
+            [[0, 0, 0], [3, 0, 0], [0, 0.5, 0]],
+            [[1, 1, 1], [1, 2.25, 1], [1, 1, 3]],
+            [[0, 0, 5], [0.25, 0, 5], [0, 0.125, 5]],
+            [[0, 0, 0], [0, 10, 0], [0, 0, 4]],
+        ]
+    )
+    density = np.array([2.0, 10.0, 100.0, 0.5])
+    max_res = np.array([512, 16, 8, 3])
+    layout = g.texture_layout(tri, density, max_res)
+    # clip(ceil(len * density), 2, max_res) per triangle: 6 and 1 -> 2 (cap 512);
+    # 12.5 -> 13 and 20 -> 16 (cap 16); 25 -> 8 and 12.5 -> 8 (cap 8); 5 -> 3 and 2 (cap 3).
+    np.testing.assert_array_equal(layout.res_s, [6, 13, 8, 3])
+    np.testing.assert_array_equal(layout.res_t, [2, 16, 8, 2])
+    assert layout.count == 6 * 2 + 13 * 16 + 8 * 8 + 3 * 2
+    np.testing.assert_array_equal(np.bincount(layout.texel_tri), layout.res_s * layout.res_t)
+    # Arrays of one repeated value are the scalar call; a scalar may mix with an array.
+    same = g.texture_layout(tri, np.full(4, 7.5), np.full(4, 64))
+    scalar = g.texture_layout(tri, 7.5, 64)
+    for name in ("res_s", "res_t", "offset", "texel_tri", "texel_s", "texel_t"):
+        np.testing.assert_array_equal(getattr(same, name), getattr(scalar, name))
+    mixed = g.texture_layout(tri, density, 8)
+    np.testing.assert_array_equal(mixed.res_s, [6, 8, 8, 5])
+    np.testing.assert_array_equal(mixed.res_t, [2, 8, 8, 2])
+
+
 def test_texture_layout_rejects_bad_arguments():
     tri = np.eye(3)[None]
-    for density in (0.0, -1.0, math.nan):
-        with pytest.raises(ValueError):
+    for density in (0.0, -1.0, math.nan, math.inf):
+        with pytest.raises(ValueError, match="texel density must be positive and finite"):
             g.texture_layout(tri, density)
     with pytest.raises(ValueError):
         g.texture_layout(tri[0], 1.0)
+    two = np.repeat(tri, 2, axis=0)
+    with pytest.raises(ValueError, match="positive and finite, got -1"):
+        g.texture_layout(two, [1.0, -1.0])
+    with pytest.raises(ValueError, match=r"shape \(2,\), got \(3,\)"):
+        g.texture_layout(two, [1.0, 2.0, 3.0])
+    for max_res in (1, 0, 2.5, math.nan, [2, 1], [4, 3.5], 2.0**40):
+        with pytest.raises(ValueError, match="max_res must be an integer from 2"):
+            g.texture_layout(two, 1.0, max_res)
+    with pytest.raises(ValueError, match=r"max_res must be a number or have shape \(2,\)"):
+        g.texture_layout(two, 1.0, [[2, 2]])
 
 
 def make_layout():
