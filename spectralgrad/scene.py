@@ -150,6 +150,14 @@ class Scene:
         """A scene whose parameter at the dotted `path` has a new value."""
         return self.with_params(replace(self.params, path, value))
 
+    def object_texel_counts(self) -> dict[str, int]:
+        """Lightmap texels per object, in config order; they sum to `texel_count`."""
+        counts = np.asarray(self.data["res_s"], np.int64) * np.asarray(self.data["res_t"])
+        return {
+            name: int(counts[a:b].sum())
+            for name, (a, b) in zip(self.structure.object_names, self.structure.object_slices)
+        }
+
     def keep_dark_bins(self, beams=None) -> Scene:
         """A scene whose beams (all, or those named) are traced in every bin.
 
@@ -444,6 +452,8 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
     # Geometry: local triangles per object, in canonical vertex order.
     material_index = {m: i for i, m in enumerate(cfg["materials"])}
     tris, normals, tri_material, slices, surfaces = [], [], [], [], []
+    r = cfg["render"]
+    tri_density, tri_max_res = [], []
     params["objects"] = {}
     start = 0
     for name, obj in cfg["objects"].items():
@@ -482,13 +492,17 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
             surfaces.append(f"{name}.{group}")
         slices.append((start, start + len(local)))
         start += len(local)
+        for key, out in (("texel_density", tri_density), ("max_texture_resolution", tri_max_res)):
+            value = r[key] if obj[key] is None else obj[key]
+            out.append(np.full(len(local), value))
 
     local_tris = np.concatenate([t[0] for t in tris])
     world_tris = np.concatenate([t[1] for t in tris])
     if not np.all(np.isfinite(world_tris)):
         raise ConfigError("objects", "a transform makes vertices non-finite")
-    r = cfg["render"]
-    layout = geometry.texture_layout(world_tris, r["texel_density"], r["max_texture_resolution"])
+    layout = geometry.texture_layout(
+        world_tris, np.concatenate(tri_density), np.concatenate(tri_max_res)
+    )
     extent = float(np.linalg.norm(np.ptp(world_tris.reshape(-1, 3), axis=0)))
     extent = max(extent, float(np.max(np.abs(world_tris))), 1e-30)
 
@@ -627,6 +641,20 @@ def estimated_peak_bytes(structure: Structure) -> int:
     return int(lightmap + camera + spectra + tris + 64 * 2**20)
 
 
+def _object_texel_lines(scene: Scene) -> list[str]:
+    """One line per object: its texels and the density and cap that sized them."""
+    render = scene.config["render"]
+    lines = []
+    for name, count in scene.object_texel_counts().items():
+        obj = scene.config["objects"][name]
+        density, cap = (
+            render[key] if obj[key] is None else obj[key]
+            for key in ("texel_density", "max_texture_resolution")
+        )
+        lines.append(f"  {name}: {count} ({density:g} per unit, at most {cap} per edge)")
+    return lines
+
+
 def describe(scene: Scene) -> str:
     """The scene's structure as text (what `spectralgrad info` prints)."""
     s = scene.structure
@@ -635,6 +663,7 @@ def describe(scene: Scene) -> str:
         f"triangles: {s.triangle_count} in {len(s.object_names)} objects "
         f"({', '.join(s.object_names)})",
         f"texels: {s.texel_count}",
+        *_object_texel_lines(scene),
         f"wavelength bins: {g.bins} ({g.start:g}-{g.end:g} nm, {(g.end - g.start) / g.bins:g} nm"
         " each)" + (f"; {s.grid_note}" if s.grid_note else ""),
         f"lights: {s.light_count}"

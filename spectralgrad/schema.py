@@ -184,14 +184,19 @@ RENDER = {
     "texel_density": Field(
         "float",
         8.0,
-        "lightmap texels per world unit along a triangle's edges",
+        "lightmap texels per world unit along a triangle's edges (objects.NAME may override)",
         "1/unit",
         low=0.0,
         high=1e6,
         open_low=True,
     ),
     "max_texture_resolution": Field(
-        "int", 512, "cap on one triangle's texels along an edge", "texels", low=2, high=8192
+        "int",
+        512,
+        "cap on one triangle's texels along an edge (objects.NAME may override)",
+        "texels",
+        low=2,
+        high=8192,
     ),
     "shadows": Field("bool", True, "trace shadow rays for point and directional lights"),
     "precision": Field(
@@ -396,6 +401,24 @@ OBJECT = {
     ),
     "rotation": Field("vec3", [0.0, 0.0, 0.0], "Euler angles about x, then y, then z", "degrees"),
     "smooth": Field("bool", False, "interpolate vertex normals instead of flat shading"),
+    "texel_density": Field(
+        "float",
+        None,
+        "lightmap texels per world unit on this object (default: render.texel_density)",
+        "1/unit",
+        low=0.0,
+        high=1e6,
+        open_low=True,
+    ),
+    "max_texture_resolution": Field(
+        "int",
+        None,
+        "cap on texels along a triangle's edge on this object (default: "
+        "render.max_texture_resolution)",
+        "texels",
+        low=2,
+        high=8192,
+    ),
     "file": Field(
         "str",
         _NO_DEFAULT,

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import spectralgrad as sg
-from spectralgrad.scene import parse_assignment
+from spectralgrad.scene import describe, parse_assignment
 
 from .helpers import plane_scene
 
@@ -51,6 +51,20 @@ def _error(cfg) -> str:
         ("camera.up", [0.0, 1.0, 0.0], r"^camera\.up: must not be parallel"),
         ("wavelength.bins", 3, r"^wavelength: unknown section; did you mean 'wavelengths'\?"),
         ("objects.floor.apex_angle", 30.0, r"^objects\.floor\.apex_angle: does not apply"),
+        ("objects.floor.texel_density", 0.0, r"^objects\.floor\.texel_density: must be > 0"),
+        ("objects.floor.texel_density", -3.0, r"^objects\.floor\.texel_density: must be > 0"),
+        ("objects.floor.texel_density", math.inf, r"^objects\.floor\.texel_density: must be fin"),
+        ("objects.floor.texel_density", "fine", r"^objects\.floor\.texel_density: expected a n"),
+        (
+            "objects.floor.max_texture_resolution",
+            1,
+            r"^objects\.floor\.max_texture_resolution: must be >= 2 \(got 1\)",
+        ),
+        (
+            "objects.floor.max_texture_resolution",
+            64.5,
+            r"^objects\.floor\.max_texture_resolution: expected an integer",
+        ),
     ],
 )
 def test_bad_values_name_their_key(key, value, pattern):
@@ -58,6 +72,34 @@ def test_bad_values_name_their_key(key, value, pattern):
 
     message = _error(plane_scene(**{key: value}))
     assert re.search(pattern, message), message
+
+
+def test_an_objects_texel_density_changes_only_its_own_texels():
+    def two_objects(**over):
+        box = {"type": "cube", "position": [0.0, 1.0, 0.0], "material": "grey"}
+        return plane_scene(**{"objects.box": box} | over)
+
+    base = sg.load_scene(two_objects()).object_texel_counts()
+    # The 20 x 20 floor at the render's 4 per unit: two triangles of 80 x 80 texels.
+    assert base["floor"] == 2 * 80 * 80
+    finer = sg.load_scene(two_objects(**{"objects.box.texel_density": 10.0}))
+    counts = finer.object_texel_counts()
+    assert counts["floor"] == base["floor"]
+    assert counts["box"] == 12 * 10 * 10  # unit cube: 12 triangles with edges 1 and 1
+    assert finer.structure.texel_count == sum(counts.values())
+    capped = sg.load_scene(two_objects(**{"objects.floor.max_texture_resolution": 16}))
+    counts = capped.object_texel_counts()
+    assert counts == {"floor": 2 * 16 * 16, "box": base["box"]}
+    assert capped.structure.texel_count == 2 * 16 * 16 + base["box"]
+    # An override at the render's own values changes nothing.
+    same = sg.load_scene(
+        two_objects(**{"objects.box.texel_density": 4.0, "objects.box.max_texture_resolution": 512})
+    )
+    assert same.object_texel_counts() == base
+    text = describe(finer)
+    assert f"texels: {finer.structure.texel_count}\n" in text
+    assert "  box: 1200 (10 per unit, at most 512 per edge)" in text
+    assert f"  floor: {base['floor']} (4 per unit, at most 512 per edge)" in text
 
 
 def test_empty_wavelength_range():
