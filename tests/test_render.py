@@ -148,6 +148,84 @@ def test_every_pixel_shows_the_analytic_irradiance_of_its_floor_point():
     np.testing.assert_allclose(y, expected, rtol=2e-3)
 
 
+def test_the_floors_own_density_gives_the_analytic_irradiance_under_a_coarse_render():
+    """The per-pixel Lambert check above, with the fine texels on the floor alone."""
+    over = {"render.texel_density": 1.0, "render.shadows": False}
+    fine = sg.load_scene(plane_scene(**over, **{"objects.floor.texel_density": 16.0}))
+    assert fine.object_texel_counts()["floor"] == 2 * 320 * 320
+    coarse = sg.load_scene(plane_scene(**over))
+    n = 32
+    half = np.tan(np.radians(30.0))
+    c = ((np.arange(n) + 0.5) / n * 2 - 1) * half
+    px, py = np.meshgrid(c, -c)
+    points = np.stack([8 * px, np.zeros_like(px), -8 * py], axis=-1)
+    d = np.array([1.0, 3.0, -0.5]) - points
+    dist = np.linalg.norm(d, axis=-1)
+    expected = 0.5 * 10.0 * _y_of_constant(fine) * (d[..., 1] / dist) / dist**2
+    errors = {}
+    for name, scene in (("fine", fine), ("coarse", coarse)):
+        y = np.asarray(observer.linear_srgb_to_xyz(np.asarray(sg.render(scene))))[..., 1]
+        errors[name] = np.abs(y / expected - 1).max()
+    assert errors["fine"] < 2e-3 < errors["coarse"], errors
+
+
+def test_a_uniformly_lit_floor_is_exact_at_any_objects_density():
+    """Under a directional light every texel holds Kd E cos, however coarse or fine."""
+    box = {"type": "cube", "position": [0.0, 20.0, 0.0], "material": "grey"}
+    for floor, cube in ((0.3, 12.0), (7.0, 0.5)):
+        cfg = plane_scene(
+            **{
+                "render.shadows": False,
+                "render.texel_density": 16.0,
+                "objects.box": box | {"texel_density": cube},
+                "objects.floor.texel_density": floor,
+            }
+        )
+        cfg["lights"] = {
+            "sun": {
+                "type": "directional",
+                "direction": [1.0, -2.0, 0.0],
+                "spectrum": 1.0,
+                "intensity": 2.0,
+            }
+        }
+        scene = sg.load_scene(cfg)
+        side = max(2, int(np.ceil(20 * floor)))
+        assert scene.object_texel_counts() == {
+            "floor": 2 * side**2,
+            "box": 12 * max(2, int(np.ceil(cube))) ** 2,
+        }
+        expected = 0.5 * 2.0 * _y_of_constant(scene) * 2 / np.sqrt(5)
+        y, _ = _texel_luminance(scene)
+        np.testing.assert_allclose(y[np.asarray(scene.data["texel_tri"]) < 2], expected, rtol=1e-12)
+        image = np.asarray(sg.render(scene))  # the camera sees only the floor
+        y = np.asarray(observer.linear_srgb_to_xyz(image))[..., 1]
+        np.testing.assert_allclose(y, expected, rtol=1e-12)
+
+
+def test_an_override_at_the_render_values_renders_the_same_image():
+    cfg = plane_scene(**{"ambient.intensity": 0.1})
+    cfg["objects"]["box"] = {
+        "type": "cube",
+        "position": [1.0, 1.0, 0.5],
+        "scale": 1.5,
+        "material": "grey",
+    }
+    plain = sg.load_scene(cfg)
+    same = sg.load_scene(
+        cfg,
+        [
+            ("objects.floor.texel_density", 4.0),
+            ("objects.box.texel_density", 4.0),
+            ("objects.box.max_texture_resolution", 512),
+        ],
+    )
+    assert same.structure == plain.structure
+    for key in ("res_s", "res_t", "offset", "texel_tri", "texel_st"):
+        np.testing.assert_array_equal(np.asarray(same.data[key]), np.asarray(plain.data[key]))
+    np.testing.assert_array_equal(np.asarray(sg.render(same)), np.asarray(sg.render(plain)))
+
+
 def test_changing_a_parameter_value_does_not_recompile():
     scene = sg.load_scene(plane_scene(**{"render.precision": "float32"}))
     sg.render(scene).block_until_ready()
