@@ -27,8 +27,9 @@ LuxCore turns a sampled wavelength into RGB its own way.
   extrapolated with the slope of log ε against log t fitted to the snapshots
   from 4 s on, and marked `~`.
 - spectralgrad is deterministic: its error comes from its knobs (bins, beam
-  rays, texel density, splat width, supersampling), against a render at much
-  higher settings. Each setting is timed warm (lightmap + beam + camera pass,
+  rays, the screen's texel density, splat width, supersampling), against a
+  render at much higher settings; the room and the prism keep the config's
+  coarse texels. Each setting is timed warm (lightmap + beam + camera pass,
   the whole image), median of several runs; the timing rounds are interleaved
   with the two LuxCore runs so that a change in the machine's load hits both.
 
@@ -74,8 +75,8 @@ CONFIG = ROOT / "configs" / "prism_luxcore.toml"
 LEVELS = (0.10, 0.03, 0.01)
 MONO_NM = (450.0, 550.0, 650.0)
 
-# (bins, wavelength samples per bin, beam rays, texel density, splat sigma in texels,
-# supersampling): spectralgrad's knobs, cheap to dear.
+# (bins, wavelength samples per bin, beam rays, the screen's texel density, splat sigma
+# in texels, supersampling): spectralgrad's knobs, cheap to dear.
 SG_KNOBS = [
     (8, 2, 256, 50.0, 1.0, 1),
     (17, 2, 512, 100.0, 1.0, 1),
@@ -348,15 +349,21 @@ def luxcore_render(desc, seconds, snapshots=(), seed=1, threads=None, mono_nm=No
 
 
 def knob_overrides(knobs, width, height) -> list[tuple[str, object]]:
+    """The config overrides for one knob setting at an image size.
+
+    The density knob sets the screen's texels only (`objects.screen.texel_density`,
+    and a cap that lets its 2-unit edges have all of them); the room's walls and the
+    prism keep the config's coarse `render.texel_density`.
+    """
     bins, samples, rays, density, sigma, ss = knobs
     return [
         ("wavelengths.bins", bins),
         ("beams.spot.wavelength_samples", samples),
         ("beams.spot.rays", rays),
         ("beams.spot.splat_sigma", sigma),
-        ("render.texel_density", density),
-        # The screen is 2 units wide: let it have all its texels (the room's too).
-        ("render.max_texture_resolution", max(2, math.ceil(2 * density))),
+        ("objects.screen.texel_density", density),
+        # The screen is 2 units wide: let it have all its texels.
+        ("objects.screen.max_texture_resolution", max(2, math.ceil(2 * density))),
         ("render.supersampling", ss),
         ("render.width", width),
         ("render.height", height),
@@ -586,7 +593,7 @@ def run(args):
         "load_average_1min": load,
         "jax": {"version": jax.__version__, "backend": jax.default_backend()},
         "spectralgrad": {
-            "knobs": "bins, wavelength samples per bin, beam rays, texel density, "
+            "knobs": "bins, wavelength samples per bin, beam rays, screen texel density, "
             "splat sigma (texels), supersampling",
             "reference_knobs": list(args.sg_reference),
             "reference_seconds": sg_ref_s,

@@ -127,6 +127,21 @@ def test_light_reaches_the_screen_only_through_the_prism(scene):
         assert path["events"][-1]["surface"].startswith("screen")
 
 
+def test_the_density_knob_sets_the_screens_texels_only():
+    config = ROOT / "configs" / "prism_luxcore.toml"
+    counts = {
+        density: sg.load_scene(
+            config, vl.knob_overrides((4, 1, 64, density, 1.0, 1), 16, 16)
+        ).object_texel_counts()
+        for density in (50.0, 150.0)
+    }
+    # The 2 x 2 screen gets every texel the knob asks for: two triangles of (2 density)².
+    assert counts[50.0]["screen"] == 2 * 100**2 and counts[150.0]["screen"] == 2 * 300**2
+    # The room (10 x 10 faces, 12 triangles) stays at the config's 8 per unit.
+    assert counts[50.0]["room"] == counts[150.0]["room"] == 12 * 80**2
+    assert counts[50.0]["prism"] == counts[150.0]["prism"]
+
+
 def test_refuses_what_luxcore_would_render_differently():
     base = ROOT / "configs" / "prism_luxcore.toml"
     with pytest.raises(ConfigError):
