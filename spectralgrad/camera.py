@@ -115,14 +115,29 @@ def project(points, width: int, height: int, cam):
     return jnp.stack([(x + 1) * width / 2, (1 - y) * height / 2], axis=-1)
 
 
-def shade(structure, data, params, world: World, lightmap: Lightmap, folded, origins, dirs):
-    """XYZ seen along each ray: lit texture plus specular, through glass (pure, jit-safe)."""
+def shade(
+    structure, data, params, world: World, lightmap: Lightmap, folded, origins, dirs, plane=None
+):
+    """XYZ seen along each ray: lit texture plus specular, through glass (pure, jit-safe).
+
+    `plane`, optional: `(eye, basis, x, y)` when every ray starts at `eye` along
+    `forward + x right + y up` (see `image_plane`); then the first nearest hit is
+    `raycast.pinhole_hit` unless the scene uses cluster culling.
+    """
     if structure.optics.any_dielectric:
-        return _shade_through_glass(structure, data, params, world, lightmap, folded, origins, dirs)
-    hit = raycast.nearest_hit(
-        origins, dirs, world.tri, structure.ray_eps, clusters=data.get("clusters")
-    )
+        return _shade_through_glass(
+            structure, data, params, world, lightmap, folded, origins, dirs, plane
+        )
+    hit = _first_hit(structure, data, world, origins, dirs, plane)
     return _shade_hit(structure, data, params, world, lightmap, folded, origins, dirs, hit)
+
+
+def _first_hit(structure, data, world, origins, dirs, plane):
+    clusters = data.get("clusters")
+    if plane is not None and clusters is None:
+        eye, basis, x, y = plane
+        return raycast.pinhole_hit(eye, basis, x, y, dirs, world.tri, structure.ray_eps)
+    return raycast.nearest_hit(origins, dirs, world.tri, structure.ray_eps, clusters=clusters)
 
 
 def _shade_hit(structure, data, params, world, lightmap, folded, origins, dirs, hit):
@@ -199,7 +214,7 @@ def _specular_terms(structure, params, n, d, point, shininess, vis, colour):
     return out
 
 
-def _shade_through_glass(structure, data, params, world, lightmap, folded, origins, dirs):
+def _shade_through_glass(structure, data, params, world, lightmap, folded, origins, dirs, plane):
     """`shade` where the scene has dielectrics (see the module docstring).
 
     Each bounce after the first, and the outer reflection, runs under a
@@ -221,9 +236,12 @@ def _shade_through_glass(structure, data, params, world, lightmap, folded, origi
     def shade_hit(o_, d_, hit):
         return _shade_hit(structure, data, params, world, lightmap, folded, o_, d_, hit)
 
-    def bounce(state, final: bool):
+    def bounce(state, final: bool, first: bool = False):
         origins, dirs, throughput, alive, last, acc = state
-        hit = raycast.nearest_hit(origins, dirs, world.tri, eps, skip=last, clusters=clusters)
+        if first:  # from the camera: no surface to skip
+            hit = _first_hit(structure, data, world, origins, dirs, plane)
+        else:
+            hit = raycast.nearest_hit(origins, dirs, world.tri, eps, skip=last, clusters=clusters)
         idx = jnp.where(hit.valid, hit.index, 0)
         m = data["tri_material"][idx]
         glass = is_glass[m] & hit.valid
@@ -258,7 +276,7 @@ def _shade_through_glass(structure, data, params, world, lightmap, folded, origi
         jnp.full((n,), -1, jnp.int32),
         jnp.zeros_like(origins),
     )
-    state, refl = bounce(state, final=o.glass_bounces == 0)
+    state, refl = bounce(state, final=o.glass_bounces == 0, first=True)
     if refl is not None:
         acc = jax.lax.cond(jnp.any(refl[3]), lambda a: reflection(a, refl), lambda a: a, state[-1])
         state = state[:-1] + (acc,)
@@ -281,13 +299,18 @@ def camera_pass(structure, data, params, world: World, lightmap: Lightmap, folde
         rgb = _pinhole_pass(structure, data, params, world, lightmap, folded)
         return rgb.reshape(h, ss, w, ss, 3).mean(axis=(1, 3))
     # Glass, or a scene large enough for cluster culling.
-    origins, dirs = generate_rays(w, h, ss, cam)
+    x, y, basis = image_plane(w, h, ss, cam)
+    forward, right, up = basis
+    dirs = _normalise(forward + x[:, None] * right + y[:, None] * up)
+    origins = jnp.broadcast_to(cam["position"], dirs.shape)
 
     def chunk(args):
-        o, d = args
-        return shade(structure, data, params, world, lightmap, folded, o, d)
+        o, d, x, y = args
+        plane = (cam["position"], basis, x, y)
+        return shade(structure, data, params, world, lightmap, folded, o, d, plane)
 
-    xyz = assemble_image(raycast.chunked_map(chunk, (origins, dirs), structure.chunk), w, h, ss)
+    xyz = raycast.chunked_map(chunk, (origins, dirs, x, y), structure.chunk)
+    xyz = assemble_image(xyz, w, h, ss)
     return jnp.einsum("ij,hwj->hwi", data["xyz_to_rgb"], xyz) * cam["exposure"]
 
 
