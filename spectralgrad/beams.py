@@ -490,11 +490,34 @@ def trace(structure, data, world, n_table, origins, dirs, column, power, bounces
         carry = (point, new_d, new_pw, trans * t_here, passes, hit.index, new_dep)
         return carry, record
 
+    def idle(carry, b):
+        # Every ray has ended: nothing to trace, and an empty record.
+        o, d = carry[0], carry[1]
+        zero_v = jnp.zeros_like(o)
+        record = Events(
+            kind=jnp.full((n,), _NONE, jnp.int8),
+            index=jnp.full((n,), -1, jnp.int32),
+            point=o,
+            normal=zero_v,
+            incoming=d,
+            outgoing=zero_v,
+            n1=jnp.ones((n,), dtype),
+            n2=jnp.ones((n,), dtype),
+            power=jnp.zeros((n,), dtype),
+        )
+        return carry, record
+
+    def maybe_step(carry, b):
+        # A prism's rays end on a wall after two refractions: the remaining
+        # bounces are skipped once no ray is alive (differentiable; under `vmap`
+        # both branches run).
+        return jax.lax.cond(jnp.any(carry[4]), step, idle, carry, b)
+
     zero = jnp.zeros((n,), dtype)
     dep0 = Deposit(jnp.full((n,), -1, jnp.int32), zero, zero, zero, jnp.ones((n,), dtype))
     last = jnp.full((n,), -1, jnp.int32)
     init = (origins, dirs, power, jnp.ones((n,), dtype), jnp.ones((n,), bool), last, dep0)
-    carry, events = jax.lax.scan(step, init, jnp.arange(bounces + 1))
+    carry, events = jax.lax.scan(maybe_step, init, jnp.arange(bounces + 1))
     return carry[-1], events
 
 
@@ -537,12 +560,14 @@ def splat_weights(data, index, u, v, sigma: float):
     off = jnp.arange(-h + 1, h + 1, dtype=jnp.int32)
     i = (i0[:, None] + off[None, :])[:, None, :]  # (P, 1, 2h)
     j = (j0[:, None] + off[None, :])[:, :, None]  # (P, 2h, 1)
-    dx = i.astype(dtype) - x[:, None, None]
-    dy = j.astype(dtype) - y[:, None, None]
-    r2 = (dx * dx + dy * dy) / (sigma * sigma)
+    # Separable: exp(-r²/2) = exp(-dx²/2) exp(-dy²/2) and r² = dx² + dy², so the
+    # 2h + 2h exponentials of the rows and columns make all (2h)² weights.
+    qx = ((i.astype(dtype) - x[:, None, None]) / sigma) ** 2  # (P, 1, 2h)
+    qy = ((j.astype(dtype) - y[:, None, None]) / sigma) ** 2  # (P, 2h, 1)
     floor = math.exp(-0.5 * _CUTOFF**2)
     # Minus the tangent at the cut (g' = -g / 2): zero value and zero slope there.
-    w = jnp.maximum(jnp.exp(-0.5 * r2) - floor * (1 + 0.5 * (_CUTOFF**2 - r2)), 0)
+    w = jnp.exp(-0.5 * qx) * jnp.exp(-0.5 * qy) + 0.5 * floor * (qx + qy)
+    w = jnp.maximum(w - floor * (1 + 0.5 * _CUTOFF**2), 0)
     rs_, rt_ = rs[:, None, None], rt[:, None, None]
     inside = (i >= 0) & (i < rs_) & (j >= 0) & (j < rt_)
     inside &= i * rt_ + j * rs_ <= rs_ * rt_  # lower corner in the triangle
