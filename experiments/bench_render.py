@@ -112,16 +112,19 @@ def breakdown(st, data, params, lightmap, timed) -> dict:
 
     @jax.jit
     def nearest(data, params):
+        # The camera's own primary-hit kernel: edge functions unless the scene
+        # uses cluster culling (see camera.shade).
         world = build_world(st, data, params)
-        o, d = camera.generate_rays(st.width, st.height, st.supersampling, params["camera"])
+        cam = params["camera"]
+        x, y, basis = camera.image_plane(st.width, st.height, st.supersampling, cam)
+        o, d = camera.generate_rays(st.width, st.height, st.supersampling, cam)
 
         def one(args):
-            hit = raycast.nearest_hit(
-                args[0], args[1], world.tri, st.ray_eps, clusters=data.get("clusters")
-            )
-            return hit.t
+            o, d, x, y = args
+            plane = (cam["position"], basis, x, y)
+            return camera._first_hit(st, data, world, o, d, plane).t
 
-        return jnp.sum(raycast.chunked_map(one, (o, d), st.chunk))
+        return jnp.sum(raycast.chunked_map(one, (o, d, x, y), st.chunk))
 
     plain = dataclasses.replace(
         st, material_has_specular=tuple(False for _ in st.material_has_specular)

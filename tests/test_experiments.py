@@ -64,7 +64,14 @@ def test_bench_accel_small(capsys):
         ["--width", "32", "--height", "24", "--repeats", "1", "--subdivisions", "1"]
     )
     out = capsys.readouterr().out
-    assert "0.00e+00" in out  # brute force and clusters give the same image
+    # Brute force and clusters give the same image, to float32 rounding: the brute
+    # force camera finds its first hits by edge functions, clusters by Möller–Trumbore.
+    rows = [
+        line.split()
+        for line in out.splitlines()
+        if line.split()[:1] != [] and line.split()[0].isdigit()
+    ]
+    assert rows and all(float(r[-1]) < 1e-5 for r in rows), out
 
 
 @pytest.mark.slow
