@@ -178,17 +178,24 @@ def _specular(structure, data, params, world, lightmap, folded, origins, dirs, h
 def _specular_terms(structure, params, n, d, point, shininess, vis, colour):
     """The specular XYZ per ray, on per-component (R,) arrays (lists of them).
 
-    XLA:CPU vectorises (R,) arrays far better than (R, L, 3) ones. `V.R = 2
-    (N.L)(N.V) - L.V` needs no reflected vector; `x^n` is `exp(n log x)`, which
-    XLA:CPU runs about 4x faster than its `pow`.
-
     **Arguments:** the shading normal `n`, ray direction `d` and hit `point`
     (3 arrays each), the Phong exponent, per-light visibility (L arrays) and
     per-light specular colour (L lists of 3 arrays: `C @ (Ks I_l)`).
     """
+    factors = _specular_factors(structure, params, n, d, point, shininess, vis)
+    return [sum(f * colour[k][c] for k, f in enumerate(factors)) for c in range(3)]
+
+
+def _specular_factors(structure, params, n, d, point, shininess, vis):
+    """Per light, the scalar `(V.R)^n falloff visibility` of Phong's specular term.
+
+    XLA:CPU vectorises (R,) arrays far better than (R, L, 3) ones. `V.R = 2
+    (N.L)(N.V) - L.V` needs no reflected vector; `x^n` is `exp(n log x)`, which
+    XLA:CPU runs about 4x faster than its `pow`.
+    """
     v = [-c for c in d]
     ndotv = n[0] * v[0] + n[1] * v[1] + n[2] * v[2]
-    out = [0.0, 0.0, 0.0]
+    out = []
     for k, (name, kind) in enumerate(zip(structure.light_names, structure.light_kinds)):
         p = params["lights"][name]
         if kind == "point":
@@ -209,8 +216,7 @@ def _specular_terms(structure, params, n, d, point, shininess, vis, colour):
         vdotr = 2 * ndotl * ndotv - ldotv
         lit = (ndotl > 0) & (vdotr > 0)
         power = jnp.exp(shininess * jnp.log(jnp.where(lit, vdotr, 1)))
-        spec = jnp.where(lit, power, 0) * fall * vis[k]
-        out = [out[c] + spec * colour[k][c] for c in range(3)]
+        out.append(jnp.where(lit, power, 0) * fall * vis[k])
     return out
 
 
@@ -398,26 +404,26 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded):
     exposure = cam["exposure"]
 
     def light(args):
-        texels, got, t, x, y = args
+        # One output per light: each is written once, not again for each channel.
+        got, vis, t, x, y = args
+        d = direction(x, y)
+        point = [eye[c] + t * d[c] for c in range(3)]
+        return _specular_factors(structure, params, got["normal"], d, point, got["shininess"], vis)
+
+    def combine(args):
+        texels, colour, factors = args
         xyz = texels[:3]
-        if specular:
-            d = direction(x, y)
-            spec = _specular_terms(
-                structure,
-                params,
-                got["normal"],
-                d,
-                [eye[c] + t * d[c] for c in range(3)],
-                got["shininess"],
-                texels[3:],
-                [got["colour"][3 * k : 3 * k + 3] for k in range(n_lights)],
-            )
-            xyz = [xyz[c] + spec[c] for c in range(3)]
+        for k, f in enumerate(factors):
+            xyz = [xyz[c] + f * colour[3 * k + c] for c in range(3)]
         return tuple(
             (m[r, 0] * xyz[0] + m[r, 1] * xyz[1] + m[r, 2] * xyz[2]) * exposure for r in range(3)
         )
 
-    rgb = jax.lax.map(light, (texels, got, hit.t, x, y))
+    if specular:
+        factors = jax.lax.map(light, (got, texels[3:], hit.t, x, y))
+        rgb = jax.lax.map(combine, (texels, got["colour"], factors))
+    else:
+        rgb = jax.lax.map(combine, (texels, [], []))
     return jnp.stack([c.reshape(-1)[:n] for c in rgb], axis=-1).reshape(h, w, 3)
 
 
