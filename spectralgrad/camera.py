@@ -320,17 +320,24 @@ def camera_pass(structure, data, params, world: World, lightmap: Lightmap, folde
     return jnp.einsum("ij,hwj->hwi", data["xyz_to_rgb"], xyz) * cam["exposure"]
 
 
+# Chunks per block of the pinhole pass: a block's intermediate arrays (about 35
+# per ray) stay bounded (a 1920 x 1080 x 4 render: 7 blocks, 0.93 GB peak RSS
+# instead of 1.7 GB in one), while a 640 x 480 x 4 render stays one block (in
+# three blocks its camera pass measured 2x slower; bench_render.py).
+_CHUNKS_PER_BLOCK = 20
+
+
 def _pinhole_pass(structure, data, params, world, lightmap, folded):
     """(H * ss, W * ss, 3) linear sRGB per camera ray, row-major, for scenes
     without glass whose nearest hits are brute force.
 
     Primary visibility is `raycast.pinhole_hit` (edge functions, no division).
-    The pass runs in three loops over (at least two) chunks of rays: nearest
+    Each block of rays runs four loops over its (at least two) chunks: nearest
     hit and texel corners; every gather (texels, per-triangle normal and
-    material); the shading arithmetic. Each loop's results are written out
-    (XLA never fuses across a loop), which keeps it from fusing gathers into
-    the arithmetic (a fused loop with a gather in it
-    does not vectorise, and is repeated for each output channel). Everything is
+    material); each light's specular factor; the sum, in linear sRGB. Each
+    loop's results are written out (XLA never fuses across a loop), which keeps
+    it from fusing gathers into the arithmetic: a fused loop with a gather in it
+    does not vectorise, and is repeated for each output channel. Everything is
     on per-component (R,) arrays. The result is the same function of the
     parameters as `shade`'s.
     """
@@ -340,13 +347,17 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded):
     forward, right, up = basis = camera_basis(cam)
     dtype = forward.dtype
     half = jnp.tan(jnp.deg2rad(cam["fov"]) / 2)
-    # Rays row-major, in `n_chunks` equal chunks (the last padded with copies of
-    # the last ray); every loop below takes and gives (n_chunks, size) arrays, so
-    # nothing is copied between them.
+    # Rays row-major in `n_blocks` blocks of `k` equal chunks (the last padded
+    # with copies of the last ray). Within a block every loop takes and gives
+    # (k, size) arrays, so nothing is copied between them; blocks bound the
+    # memory those arrays take.
     n = h * w
     n_chunks = max(2, -(-n // structure.chunk))
-    size = -(-n // n_chunks)
-    ray = jnp.minimum(jnp.arange(n_chunks * size, dtype=jnp.int32), n - 1).reshape(n_chunks, size)
+    n_blocks = -(-n_chunks // _CHUNKS_PER_BLOCK)
+    k = max(2, -(-n_chunks // n_blocks))
+    size = -(-n // (n_blocks * k))
+    ray = jnp.minimum(jnp.arange(n_blocks * k * size, dtype=jnp.int32), n - 1)
+    ray = ray.reshape(n_blocks, k, size)
     col, row = (ray % w).astype(dtype), (ray // w).astype(dtype)
     x = (2 * (col + 0.5) / w - 1) * half * (w / h)
     y = (1 - 2 * (row + 0.5) / h) * half
@@ -366,8 +377,6 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded):
         row0, rs, fu, fv = geometry.texel_corners(layout, idx, hit.u, hit.v)
         return hit, row0, rs, fu, fv
 
-    hit, row0, rs, fu, fv = jax.lax.map(visible, (x, y))
-
     table = lightmap.table()  # (3 + L, X)
     m_t = data["tri_material"]
     n_lights = structure.light_count
@@ -382,48 +391,62 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded):
             per_tri["smooth"] = world.smooth
     channels = 3 + n_lights if specular else 3
 
-    def fetch(args):
-        hit, row0, rs, fu, fv = args
-        valid = hit.valid
-        idx = jnp.where(valid, hit.index, 0)
-        fu0, fv0 = jnp.where(valid, 1 - fu, 0), 1 - fv
-        corners = ((row0, fu0 * fv0), (row0 + 1, fu * fv0), (row0 + rs, fu0 * fv))
-        corners += ((row0 + rs + 1, jnp.where(valid, fu, 0) * fv),)
-        texels = [sum(wt * table[c][i] for i, wt in corners) for c in range(channels)]
-        if not specular:
-            return texels, {}
-        got = {
-            "shininess": per_tri["shininess"][idx],
-            "colour": [col[idx] for col in per_tri["colour"]],
-            "normal": _shading_normal_soa(per_tri, idx, hit.u, hit.v),
-        }
-        return texels, got
-
-    texels, got = jax.lax.map(fetch, (hit, row0, rs, fu, fv))
     m = data["xyz_to_rgb"]
     exposure = cam["exposure"]
 
-    def light(args):
-        # One output per light: each is written once, not again for each channel.
-        got, vis, t, x, y = args
-        d = direction(x, y)
-        point = [eye[c] + t * d[c] for c in range(3)]
-        return _specular_factors(structure, params, got["normal"], d, point, got["shininess"], vis)
+    def block(args):
+        x, y = args
+        hit, row0, rs, fu, fv = jax.lax.map(visible, (x, y))
 
-    def combine(args):
-        texels, colour, factors = args
-        xyz = texels[:3]
-        for k, f in enumerate(factors):
-            xyz = [xyz[c] + f * colour[3 * k + c] for c in range(3)]
-        return tuple(
-            (m[r, 0] * xyz[0] + m[r, 1] * xyz[1] + m[r, 2] * xyz[2]) * exposure for r in range(3)
-        )
+        def fetch(args):
+            hit, row0, rs, fu, fv = args
+            valid = hit.valid
+            idx = jnp.where(valid, hit.index, 0)
+            fu0, fv0 = jnp.where(valid, 1 - fu, 0), 1 - fv
+            corners = ((row0, fu0 * fv0), (row0 + 1, fu * fv0), (row0 + rs, fu0 * fv))
+            corners += ((row0 + rs + 1, jnp.where(valid, fu, 0) * fv),)
+            texels = [sum(wt * table[c][i] for i, wt in corners) for c in range(channels)]
+            if not specular:
+                return texels, {}
+            got = {
+                "shininess": per_tri["shininess"][idx],
+                "colour": [col[idx] for col in per_tri["colour"]],
+                "normal": _shading_normal_soa(per_tri, idx, hit.u, hit.v),
+            }
+            return texels, got
 
-    if specular:
-        factors = jax.lax.map(light, (got, texels[3:], hit.t, x, y))
-        rgb = jax.lax.map(combine, (texels, got["colour"], factors))
+        texels, got = jax.lax.map(fetch, (hit, row0, rs, fu, fv))
+
+        def light(args):
+            # One output per light: each is written once, not again for each channel.
+            got, vis, t, x, y = args
+            d = direction(x, y)
+            point = [eye[c] + t * d[c] for c in range(3)]
+            return _specular_factors(
+                structure, params, got["normal"], d, point, got["shininess"], vis
+            )
+
+        def combine(args):
+            texels, colour, factors = args
+            xyz = texels[:3]
+            for li, f in enumerate(factors):
+                xyz = [xyz[c] + f * colour[3 * li + c] for c in range(3)]
+            return tuple(
+                (m[r, 0] * xyz[0] + m[r, 1] * xyz[1] + m[r, 2] * xyz[2]) * exposure
+                for r in range(3)
+            )
+
+        if specular:
+            factors = jax.lax.map(light, (got, texels[3:], hit.t, x, y))
+            rgb = jax.lax.map(combine, (texels, got["colour"], factors))
+        else:
+            rgb = jax.lax.map(combine, (texels, [], []))
+        return rgb
+
+    if n_blocks == 1:
+        rgb = block((x[0], y[0]))  # 3 of (k, size)
     else:
-        rgb = jax.lax.map(combine, (texels, [], []))
+        rgb = jax.lax.map(block, (x, y))  # 3 of (n_blocks, k, size)
     return jnp.stack([c.reshape(-1)[:n] for c in rgb], axis=-1).reshape(h, w, 3)
 
 

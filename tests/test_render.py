@@ -477,6 +477,11 @@ def test_the_pinhole_camera_pass_equals_the_general_ray_caster(tmp_path):
     slow_img = np.asarray(general(scene.params))
     assert (slow_img == 0).all(axis=-1).any() and slow_img.max() > 0.05  # background, highlights
     np.testing.assert_allclose(np.asarray(fast(scene.params)), slow_img, rtol=1e-10, atol=1e-13)
+    # The same in several blocks of chunks (what large images use).
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(camera, "_CHUNKS_PER_BLOCK", 2)
+        blocked = jax.jit(lambda p: render_mod.camera_only(st, data, p, lm))(scene.params)
+    np.testing.assert_allclose(np.asarray(blocked), slow_img, rtol=1e-10, atol=1e-13)
     # Gradients of the camera pass (the specular term moves with the lights).
     g_fast = jax.jit(jax.grad(lambda p: jnp.sum(fast(p) ** 2)))(scene.params)
     g_slow = jax.jit(jax.grad(lambda p: jnp.sum(general(p) ** 2)))(scene.params)
