@@ -24,7 +24,15 @@ from . import dielectric, geometry, raycast
 from .lightmap import Lightmap
 from .world import World, shading_normal
 
-__all__ = ["camera_basis", "generate_rays", "assemble_image", "project", "shade", "camera_pass"]
+__all__ = [
+    "camera_basis",
+    "image_plane",
+    "generate_rays",
+    "assemble_image",
+    "project",
+    "shade",
+    "camera_pass",
+]
 
 
 def _normalise(v):
