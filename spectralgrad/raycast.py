@@ -186,6 +186,24 @@ def _nearest_impl(origin, direction, tri, skip, clusters, tmin):
     return index, jnp.where(valid, t, 0), jnp.where(valid, u, 0), jnp.where(valid, v, 0)
 
 
+def _chosen_tangents(index, primals, tangents):
+    """Tangents of (t, u, v) through the Möller–Trumbore intersection of each
+    ray's chosen triangle `index` (zero where it hits nothing).
+
+    `primals` and `tangents` are `(origins, directions, triangles)`: (R, 3),
+    (R, 3), (T, 3, 3).
+    """
+    valid = index >= 0
+    safe = jnp.where(valid, index, 0)
+
+    def chosen(o, d, tr):
+        a = tr[safe, 0]
+        t, u, v, _ = intersect(o, d, a, tr[safe, 1] - a, tr[safe, 2] - a)
+        return tuple(jnp.where(valid, q, 0) for q in (t, u, v))
+
+    return jax.jvp(chosen, primals, tangents)[1]
+
+
 @functools.partial(jax.custom_jvp, nondiff_argnums=(5,))
 def _nearest(origin, direction, tri, skip, clusters, tmin):
     return _nearest_impl(origin, direction, tri, skip, clusters, tmin)
@@ -198,15 +216,7 @@ def _nearest_jvp(tmin, primals, tangents):
     origin, direction, tri, skip, clusters = primals
     d_origin, d_direction, d_tri = tangents[:3]
     index, t, u, v = _nearest_impl(origin, direction, tri, skip, clusters, tmin)
-    valid = index >= 0
-    safe = jnp.where(valid, index, 0)
-
-    def chosen(o, d, tr):
-        a = tr[safe, 0]
-        t, u, v, _ = intersect(o, d, a, tr[safe, 1] - a, tr[safe, 2] - a)
-        return tuple(jnp.where(valid, x, 0) for x in (t, u, v))
-
-    _, (dt, du, dv) = jax.jvp(chosen, (origin, direction, tri), (d_origin, d_direction, d_tri))
+    dt, du, dv = _chosen_tangents(index, (origin, direction, tri), (d_origin, d_direction, d_tri))
     d_index = np.zeros(index.shape, dtype=jax.dtypes.float0)
     return (index, t, u, v), (d_index, dt, du, dv)
 
@@ -329,17 +339,9 @@ def _pinhole_jvp(tmin, primals, tangents):
     eye, directions, tri = primals[:3]
     d_eye, d_directions, d_tri = tangents[:3]
     index, t, u, v = _pinhole_impl(*primals, tmin)
-    valid = index >= 0
-    safe = jnp.where(valid, index, 0)
-
-    def chosen(o, d, tr):
-        a = tr[safe, 0]
-        t, u, v, _ = intersect(o, d, a, tr[safe, 1] - a, tr[safe, 2] - a)
-        return tuple(jnp.where(valid, q, 0) for q in (t, u, v))
-
     origin = jnp.broadcast_to(eye, directions.shape)
     d_origin = jnp.broadcast_to(d_eye, directions.shape)
-    _, (dt, du, dv) = jax.jvp(chosen, (origin, directions, tri), (d_origin, d_directions, d_tri))
+    dt, du, dv = _chosen_tangents(index, (origin, directions, tri), (d_origin, d_directions, d_tri))
     d_index = np.zeros(index.shape, dtype=jax.dtypes.float0)
     return (index, t, u, v), (d_index, dt, du, dv)
 
