@@ -22,7 +22,7 @@ import jax.numpy as jnp
 
 from . import dielectric, geometry, raycast
 from .lightmap import Lightmap
-from .world import World, shading_normal
+from .world import World, blend_normals, shading_normal
 
 __all__ = [
     "camera_basis",
@@ -73,15 +73,25 @@ def image_plane(width: int, height: int, supersampling: int, cam):
     n_ty, n_tx, th, tw = _tile_grid(width, height, ss)
     forward, right, up = camera_basis(cam)
     dtype = forward.dtype
-    half = jnp.tan(jnp.deg2rad(cam["fov"]) / 2)
-    aspect = width / height
     sub_y = jnp.arange(n_ty * th, dtype=dtype).reshape(n_ty, 1, th, 1)
     sub_x = jnp.arange(n_tx * tw, dtype=dtype).reshape(1, n_tx, 1, tw)
     py = jnp.broadcast_to((sub_y + 0.5) / ss, (n_ty, n_tx, th, tw)).reshape(-1)
     px = jnp.broadcast_to((sub_x + 0.5) / ss, (n_ty, n_tx, th, tw)).reshape(-1)
-    x = (2 * px / width - 1) * half * aspect
-    y = (1 - 2 * py / height) * half
+    x, y = _to_plane(px, py, width, height, cam)
     return x, y, (forward, right, up)
+
+
+def _to_plane(px, py, width: int, height: int, cam):
+    """Image-plane coordinates of continuous pixel positions (pixel centres at +0.5)."""
+    half = jnp.tan(jnp.deg2rad(cam["fov"]) / 2)
+    return (2 * px / width - 1) * half * (width / height), (1 - 2 * py / height) * half
+
+
+def _rays(x, y, basis, eye):
+    """Origins and unit directions of the rays through image-plane points `x`, `y`."""
+    forward, right, up = basis
+    d = _normalise(forward + x[:, None] * right + y[:, None] * up)
+    return jnp.broadcast_to(eye, d.shape), d
 
 
 def generate_rays(width: int, height: int, supersampling: int, cam):
@@ -96,10 +106,8 @@ def generate_rays(width: int, height: int, supersampling: int, cam):
 
     `(origins, directions)`, each (tiles * tile size, 3), unit directions.
     """
-    x, y, (forward, right, up) = image_plane(width, height, supersampling, cam)
-    d = _normalise(forward + x[:, None] * right + y[:, None] * up)
-    o = jnp.broadcast_to(cam["position"], d.shape)
-    return o, d
+    x, y, basis = image_plane(width, height, supersampling, cam)
+    return _rays(x, y, basis, cam["position"])
 
 
 def assemble_image(values, width: int, height: int, supersampling: int):
@@ -314,9 +322,7 @@ def camera_pass(structure, data, params, world: World, lightmap: Lightmap, folde
         return rgb.reshape(h, ss, w, ss, 3).mean(axis=(1, 3))
     # Glass, or a scene large enough for cluster culling.
     x, y, basis = image_plane(w, h, ss, cam)
-    forward, right, up = basis
-    dirs = _normalise(forward + x[:, None] * right + y[:, None] * up)
-    origins = jnp.broadcast_to(cam["position"], dirs.shape)
+    origins, dirs = _rays(x, y, basis, cam["position"])
 
     def chunk(args):
         o, d, x, y = args
@@ -354,7 +360,6 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded):
     h, w = structure.height * ss, structure.width * ss
     forward, right, up = basis = camera_basis(cam)
     dtype = forward.dtype
-    half = jnp.tan(jnp.deg2rad(cam["fov"]) / 2)
     # Rays row-major in `n_blocks` blocks of `k` equal chunks (the last padded
     # with copies of the last ray). Within a block every loop takes and gives
     # (k, size) arrays, so nothing is copied between them; blocks bound the
@@ -367,8 +372,7 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded):
     ray = jnp.minimum(jnp.arange(n_blocks * k * size, dtype=jnp.int32), n - 1)
     ray = ray.reshape(n_blocks, k, size)
     col, row = (ray % w).astype(dtype), (ray // w).astype(dtype)
-    x = (2 * (col + 0.5) / w - 1) * half * (w / h)
-    y = (1 - 2 * (row + 0.5) / h) * half
+    x, y = _to_plane((col + 0.5) / ss, (row + 0.5) / ss, structure.width, structure.height, cam)
     eye = cam["position"]
     layout = (data["res_s"], data["res_t"], data["offset"])
 
@@ -419,7 +423,7 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded):
             got = {
                 "shininess": per_tri["shininess"][idx],
                 "colour": [col[idx] for col in per_tri["colour"]],
-                "normal": _shading_normal_soa(per_tri, idx, hit.u, hit.v),
+                "normal": _shading_normal(per_tri, idx, hit.u, hit.v),
             }
             return texels, got
 
@@ -458,16 +462,11 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded):
     return jnp.stack([c.reshape(-1)[:n] for c in rgb], axis=-1).reshape(h, w, 3)
 
 
-def _shading_normal_soa(per_tri, idx, u, v):
-    """`world.shading_normal` on per-component arrays, from channel-major tables."""
+def _shading_normal(per_tri, idx, u, v):
+    """`world.shading_normal` from channel-major per-triangle tables."""
     flat = [per_tri["normal"][c][idx] for c in range(3)]
     if "vertex_normals" not in per_tri:
         return flat
     vn = per_tri["vertex_normals"]
-    b = (1 - u - v, u, v)
-    interp = [sum(b[j] * vn[3 * j + c][idx] for j in range(3)) for c in range(3)]
-    sq = interp[0] ** 2 + interp[1] ** 2 + interp[2] ** 2
-    ok = sq > 0
-    inv = jnp.where(ok, jax.lax.rsqrt(jnp.where(ok, sq, 1)), 0)
-    smooth = per_tri["smooth"][idx]
-    return [jnp.where(smooth, interp[c] * inv, flat[c]) for c in range(3)]
+    vertex = [[vn[3 * j + c][idx] for c in range(3)] for j in range(3)]
+    return blend_normals(flat, vertex, per_tri["smooth"][idx], u, v)

@@ -492,9 +492,9 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
             surfaces.append(f"{name}.{group}")
         slices.append((start, start + len(local)))
         start += len(local)
-        for key, out in (("texel_density", tri_density), ("max_texture_resolution", tri_max_res)):
-            value = r[key] if obj[key] is None else obj[key]
-            out.append(np.full(len(local), value))
+        density, cap = _texel_settings(r, obj)
+        tri_density.append(np.full(len(local), density))
+        tri_max_res.append(np.full(len(local), cap))
 
     local_tris = np.concatenate([t[0] for t in tris])
     world_tris = np.concatenate([t[1] for t in tris])
@@ -641,16 +641,20 @@ def estimated_peak_bytes(structure: Structure) -> int:
     return int(lightmap + camera + spectra + tris + 64 * 2**20)
 
 
+def _texel_settings(render: dict, obj: dict) -> tuple[float, int]:
+    """An object's texel density and cap: its own, or else the render's."""
+    return tuple(
+        render[key] if obj[key] is None else obj[key]
+        for key in ("texel_density", "max_texture_resolution")
+    )
+
+
 def _object_texel_lines(scene: Scene) -> list[str]:
     """One line per object: its texels and the density and cap that sized them."""
     render = scene.config["render"]
     lines = []
     for name, count in scene.object_texel_counts().items():
-        obj = scene.config["objects"][name]
-        density, cap = (
-            render[key] if obj[key] is None else obj[key]
-            for key in ("texel_density", "max_texture_resolution")
-        )
+        density, cap = _texel_settings(render, scene.config["objects"][name])
         lines.append(f"  {name}: {count} ({density:g} per unit, at most {cap} per edge)")
     return lines
 

@@ -6,6 +6,7 @@ README (`python -m spectralgrad.schema` prints it), so the three never disagree.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -401,23 +402,17 @@ OBJECT = {
     ),
     "rotation": Field("vec3", [0.0, 0.0, 0.0], "Euler angles about x, then y, then z", "degrees"),
     "smooth": Field("bool", False, "interpolate vertex normals instead of flat shading"),
-    "texel_density": Field(
-        "float",
-        None,
-        "lightmap texels per world unit on this object (default: render.texel_density)",
-        "1/unit",
-        low=0.0,
-        high=1e6,
-        open_low=True,
+    # The render's keys, checked the same way, with no default of their own.
+    "texel_density": dataclasses.replace(
+        RENDER["texel_density"],
+        default=None,
+        doc="lightmap texels per world unit on this object (default: render.texel_density)",
     ),
-    "max_texture_resolution": Field(
-        "int",
-        None,
-        "cap on texels along a triangle's edge on this object (default: "
+    "max_texture_resolution": dataclasses.replace(
+        RENDER["max_texture_resolution"],
+        default=None,
+        doc="cap on texels along a triangle's edge on this object (default: "
         "render.max_texture_resolution)",
-        "texels",
-        low=2,
-        high=8192,
     ),
     "file": Field(
         "str",

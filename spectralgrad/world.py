@@ -13,7 +13,7 @@ import jax.numpy as jnp
 
 from . import geometry
 
-__all__ = ["World", "build_world", "shading_normal"]
+__all__ = ["World", "blend_normals", "build_world", "shading_normal"]
 
 
 class World(NamedTuple):
@@ -71,6 +71,26 @@ def shading_normal(world: World, index, u, v, any_smooth: bool):
     if not any_smooth:
         return flat
     vn = world.vertex_normals[index]
-    w = jnp.stack([1 - u - v, u, v], axis=-1)
-    interp = _normalise(jnp.einsum("...k,...kc->...c", w, vn))
-    return jnp.where(world.smooth[index][..., None], interp, flat)
+    normal = blend_normals(
+        [flat[..., c] for c in range(3)],
+        [[vn[..., j, c] for c in range(3)] for j in range(3)],
+        world.smooth[index],
+        u,
+        v,
+    )
+    return jnp.stack(normal, axis=-1)
+
+
+def blend_normals(flat, vertex, smooth, u, v):
+    """`shading_normal` on per-component arrays: the vertex normals interpolated
+    at (u, v) and renormalised where `smooth`, else the flat normal.
+
+    **Arguments:** `flat`, 3 arrays; `vertex`, 3 lists (one per corner) of 3
+    arrays; `smooth`, a bool array; `u`, `v`, barycentrics along `b - a`, `c - a`.
+    """
+    b = (1 - u - v, u, v)
+    interp = [b[0] * vertex[0][c] + b[1] * vertex[1][c] + b[2] * vertex[2][c] for c in range(3)]
+    sq = interp[0] * interp[0] + interp[1] * interp[1] + interp[2] * interp[2]
+    ok = sq > 0
+    inv = jnp.where(ok, 1 / jnp.sqrt(jnp.where(ok, sq, 1)), 0)
+    return [jnp.where(smooth, interp[c] * inv, flat[c]) for c in range(3)]
