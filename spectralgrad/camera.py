@@ -17,6 +17,8 @@ outer reflection.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
@@ -318,8 +320,7 @@ def camera_pass(structure, data, params, world: World, lightmap: Lightmap, folde
     cam = params["camera"]
     h, w, ss = structure.height, structure.width, structure.supersampling
     if not structure.optics.any_dielectric and data.get("clusters") is None:
-        rgb = _pinhole_pass(structure, data, params, world, lightmap, folded)
-        return rgb.reshape(h, ss, w, ss, 3).mean(axis=(1, 3))
+        return _pinhole_pass(structure, data, params, world, lightmap, folded)
     # Glass, or a scene large enough for cluster culling.
     x, y, basis = image_plane(w, h, ss, cam)
     origins, dirs = _rays(x, y, basis, cam["position"])
@@ -339,40 +340,217 @@ def camera_pass(structure, data, params, world: World, lightmap: Lightmap, folde
 # instead of 1.7 GB in one), while a 640 x 480 x 4 render stays one block (in
 # three blocks its camera pass measured 2x slower; bench_render.py).
 _CHUNKS_PER_BLOCK = 20
+# Rays per block of the sparse loops (`_sparse`): each block is skipped under
+# a `lax.cond` once the flagged pixels are used up. A block that runs costs
+# about 0.4 ms on top of its rays (its loops' iterations), so blocks are large.
+_SPARSE_BLOCK_RAYS = 16384
 
 
 def _pinhole_pass(structure, data, params, world, lightmap, folded):
-    """(H * ss, W * ss, 3) linear sRGB per camera ray, row-major, for scenes
-    without glass whose nearest hits are brute force.
+    """(H, W, 3) linear sRGB, for scenes without glass whose nearest hits are
+    brute force.
 
-    Primary visibility is `raycast.pinhole_hit` (edge functions, no division).
-    Each block of rays runs four loops over its (at least two) chunks: nearest
-    hit and texel corners; every gather (texels, per-triangle normal and
-    material); each light's specular factor; the sum, in linear sRGB. Each
-    loop's results are written out (XLA never fuses across a loop), which keeps
-    it from fusing gathers into the arithmetic: a fused loop with a gather in it
-    does not vectorise, and is repeated for each output channel. Everything is
-    on per-component (R,) arrays. The result is the same function of the
-    parameters as `shade`'s.
+    **Supersampling.** Without `render.adaptive_supersampling`, every pixel is
+    the box-filtered mean of its `ss x ss` sub-pixel rays, as in the general
+    path. With it, each pixel first gets one ray through its centre; then the
+    pixels at a geometric edge (`edge_pixels`: the nearest triangle differs
+    from one of the 8 neighbours', or a vertex projects into the pixel) get all
+    `ss x ss` rays instead, the same rays the full grid gives them.
+
+    **Specular.** Where some material has no specular term, the first rays are
+    shaded without it (lit texture only), and Phong's specular term is added in
+    a second loop over just the rays whose triangle has one.
+
+    Which rays go through the second loops depends on the geometry and the
+    camera only, never on material or light values, so a fit of those sees one
+    smooth function. Those loops run in blocks, each under a `lax.cond` that
+    skips it once the flagged rays are used up (`_sparse`).
     """
     cam = params["camera"]
     ss = structure.supersampling
-    h, w = structure.height * ss, structure.width * ss
-    forward, right, up = basis = camera_basis(cam)
-    dtype = forward.dtype
-    # Rays row-major in `n_blocks` blocks of `k` equal chunks (the last padded
-    # with copies of the last ray). Within a block every loop takes and gives
-    # (k, size) arrays, so nothing is copied between them; blocks bound the
-    # memory those arrays take.
-    n = h * w
-    n_chunks = max(2, -(-n // structure.chunk))
+    height, width = structure.height, structure.width
+    dtype = world.tri.dtype
+    adaptive = ss > 1 and structure.adaptive_supersampling
+    has_spec = [structure.material_has_specular[m] for m in range(len(structure.material_names))]
+    split = structure.any_specular and structure.light_count > 0 and not all(has_spec)
+
+    def shader(terms):
+        return _pinhole_shader(structure, data, params, world, lightmap, folded, terms)
+
+    grid = 1 if adaptive else ss  # rays per pixel along each axis in the first loop
+    w = width * grid
+    n = height * grid * w
+    xy = functools.partial(_grid_xy, w=w, ss=grid, dtype=dtype)
+    rgb, index = _run_blocks(shader("diffuse" if split else "all"), n, structure.chunk, xy)
+    loops = []  # (terms, flag, positions, rays per entry, how to scatter)
+    if adaptive:
+        surface = jnp.where(index >= 0, data["surface"][jnp.maximum(index, 0)], -1)
+        edge = edge_pixels(surface.reshape(height, width), world.tri, cam).reshape(-1)
+        sub = jnp.arange(ss * ss, dtype=jnp.int32)
+        sub_x = ((sub % ss).astype(dtype) + 0.5) / ss  # offsets from the pixel's corner
+        sub_y = ((sub // ss).astype(dtype) + 0.5) / ss
+
+        def subpixels(p):
+            col, row = (p % width).astype(dtype), (p // width).astype(dtype)
+            return col[:, None] + sub_x, row[:, None] + sub_y
+
+        loops.append(("all", edge, subpixels, ss * ss, "set"))
+    if split:
+        spec_tri = jnp.asarray(has_spec)[data["tri_material"]]
+        flag = (index >= 0) & spec_tri[jnp.maximum(index, 0)]
+        if adaptive:
+            flag = flag & ~edge  # those are shaded in full
+
+        def centre(r):
+            x, y = xy(r)
+            return x[:, None], y[:, None]
+
+        loops.append(("specular", flag, centre, 1, "add"))
+    for terms, flag, positions, rays, how in loops:
+        values, where = _sparse(shader(terms), flag, positions, rays, dtype, flag.shape[0])
+        rgb = getattr(rgb.at[where], how)(values, mode="drop")
+    return rgb.reshape(height, grid, width, grid, 3).mean(axis=(1, 3))
+
+
+def _compact(flag, size: int):
+    """The indices of `flag`'s True entries, in order, padded with `n` to `size`
+    (entries past `size` are left out).
+
+    `jnp.nonzero(flag, size=...)`, about 3x faster on XLA:CPU: a prefix sum by
+    `lax.associative_scan` (5x faster there than `jnp.cumsum`) and one scatter.
+    """
+    n = flag.shape[0]
+    rank = jax.lax.associative_scan(jnp.add, flag.astype(jnp.int32)) - 1
+    slot = jnp.where(flag, rank, size)
+    out = jnp.full((size,), n, jnp.int32)
+    return out.at[slot].set(jnp.arange(n, dtype=jnp.int32), mode="drop")
+
+
+def _sparse(shade_block, flag, positions, rays: int, dtype, size: int):
+    """Shade the flagged entries of `flag` (n,), at most `size` of them: `rays`
+    rays each, averaged.
+
+    The flagged indices are packed to the front (`_compact`) and shaded in
+    blocks of `_SPARSE_BLOCK_RAYS // rays` entries, each block under a
+    `lax.cond` that skips it once they are used up. `positions(p)` gives the
+    (entries, rays) pixel positions of the rays of entries `p`.
+
+    **Returns:** `(values, where)`: (B * per, 3) linear sRGB and the entries
+    they belong to (`n`, out of range, for padding: scatter them with
+    `mode="drop"`).
+    """
+    n = flag.shape[0]
+    per = max(1, min(_SPARSE_BLOCK_RAYS // rays, size))
+    blocks = -(-size // per)
+    count = jnp.sum(flag)
+    where = _compact(flag, blocks * per).reshape(blocks, per)
+    chunks = 2 if per * rays % 2 == 0 else 1  # the shader's loops want (chunks, size)
+
+    def one(args):
+        b, p = args
+
+        def run(p):
+            px, py = positions(jnp.minimum(p, n - 1))
+            rgb, _ = shade_block((px.reshape(chunks, -1), py.reshape(chunks, -1)))
+            return tuple(c.reshape(per, rays).mean(axis=1) for c in rgb)
+
+        def skip(p):
+            return tuple(jnp.zeros((per,), dtype) for _ in range(3))
+
+        return jax.lax.cond(b * per < count, run, skip, p)
+
+    values = jax.lax.map(one, (jnp.arange(blocks, dtype=jnp.int32), where))
+    return jnp.stack([c.reshape(-1) for c in values], axis=-1), where.reshape(-1)
+
+
+def edge_pixels(index, tri, cam):
+    """(H, W) bool: the pixels the adaptive camera pass supersamples.
+
+    **Arguments:** `index`, (H, W) int: the surface each pixel centre sees
+    (`geometry.surface_ids` of its nearest triangle; -1 for none); `tri`, (T,
+    3, 3) world triangles; the camera's parameters.
+
+    A pixel is flagged where its surface differs from one of its 8 neighbours'
+    (silhouettes, creases, material boundaries; not the seam of two coplanar
+    triangles of one surface) or where a vertex in front of the camera projects
+    into it, which catches triangles smaller than a pixel that no centre ray
+    hits. A triangle thinner than a pixel along its whole length can still be
+    missed, as by any renderer that refines from one ray per pixel.
+    """
+    h, w = index.shape
+    padded = jnp.pad(index, 1, mode="edge")
+    flag = jnp.zeros((h, w), bool)
+    for dy in (0, 1, 2):
+        for dx in (0, 1, 2):
+            if (dy, dx) != (1, 1):
+                flag = flag | (padded[dy : dy + h, dx : dx + w] != index)
+    vertices = jax.lax.stop_gradient(tri.reshape(-1, 3))
+    cam = jax.lax.stop_gradient(cam)
+    forward, _, _ = camera_basis(cam)
+    pix = project(vertices, w, h, cam)
+    front = (vertices - cam["position"]) @ forward > 0
+    col = jnp.floor(pix[:, 0]).astype(jnp.int32)
+    row = jnp.floor(pix[:, 1]).astype(jnp.int32)
+    inside = front & (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    flat = jnp.where(inside, row * w + col, h * w)
+    return flag | jnp.zeros((h * w,), bool).at[flat].set(True, mode="drop").reshape(h, w)
+
+
+def _grid_xy(ray, *, w: int, ss: int, dtype):
+    """Pixel coordinates of ray `ray` of a row-major grid `w` rays wide, `ss` per pixel."""
+    return ((ray % w).astype(dtype) + 0.5) / ss, ((ray // w).astype(dtype) + 0.5) / ss
+
+
+def _run_blocks(shade_block, n: int, chunk: int, pixel_xy):
+    """Run `shade_block` over `n` rays, ray `r` through pixel position `pixel_xy(r)`.
+
+    Rays go in `n_blocks` blocks of `k` equal chunks (the last padded with
+    copies of the last ray). Within a block every loop takes and gives (k, size)
+    arrays, so nothing is copied between them; blocks bound the memory those
+    arrays take.
+
+    **Returns:** `(rgb, index)`: (n, 3) linear sRGB and (n,) nearest triangle (-1 for none).
+    """
+    n_chunks = max(2, -(-n // chunk))
     n_blocks = -(-n_chunks // _CHUNKS_PER_BLOCK)
     k = max(2, -(-n_chunks // n_blocks))
     size = -(-n // (n_blocks * k))
     ray = jnp.minimum(jnp.arange(n_blocks * k * size, dtype=jnp.int32), n - 1)
-    ray = ray.reshape(n_blocks, k, size)
-    col, row = (ray % w).astype(dtype), (ray // w).astype(dtype)
-    x, y = _to_plane((col + 0.5) / ss, (row + 0.5) / ss, structure.width, structure.height, cam)
+    return _blocks_of(shade_block, ray.reshape(n_blocks, k, size), n, pixel_xy)
+
+
+def _blocks_of(shade_block, ray, n, pixel_xy):
+    shape = ray.shape
+    if shape[0] == 1:
+        rgb, index = shade_block(pixel_xy(ray[0]))
+    else:
+        rgb, index = jax.lax.map(lambda r: shade_block(pixel_xy(r)), ray)
+    rgb = jnp.stack([c.reshape(-1)[:n] for c in rgb], axis=-1)
+    return rgb, index.reshape(-1)[:n]
+
+
+def _pinhole_shader(structure, data, params, world, lightmap, folded, terms: str = "all"):
+    """The pinhole pass's shading of one block of camera rays.
+
+    `terms`: "all" (lit texture plus specular), "diffuse" (the lit texture
+    only) or "specular" (Phong's specular term only).
+
+    Returns `shade_block((px, py))`: from (k, size) continuous pixel positions
+    (pixel centres at +0.5), `(rgb, index)`: a tuple of 3 (k, size) linear sRGB
+    channels and the (k, size) nearest triangle (-1 for none).
+
+    Primary visibility is `raycast.pinhole_hit` (edge functions, no division).
+    Each block runs four loops over its (at least two) chunks: nearest hit and
+    texel corners; every gather (texels, per-triangle normal and material); each
+    light's specular factor; the sum, in linear sRGB. Each loop's results are
+    written out (XLA never fuses across a loop), which keeps it from fusing
+    gathers into the arithmetic: a fused loop with a gather in it does not
+    vectorise, and is repeated for each output channel. Everything is on
+    per-component (R,) arrays. The result is the same function of the
+    parameters as `shade`'s.
+    """
+    cam = params["camera"]
+    forward, right, up = basis = camera_basis(cam)
     eye = cam["position"]
     layout = (data["res_s"], data["res_t"], data["offset"])
 
@@ -392,7 +570,8 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded):
     table = lightmap.table()  # (3 + L, X)
     m_t = data["tri_material"]
     n_lights = structure.light_count
-    specular = structure.any_specular and n_lights > 0
+    specular = structure.any_specular and n_lights > 0 and terms != "diffuse"
+    lit = terms != "specular"
     per_tri = {}
     if specular:
         per_tri["shininess"] = folded.shininess[m_t]
@@ -406,60 +585,54 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded):
     m = data["xyz_to_rgb"]
     exposure = cam["exposure"]
 
-    def block(args):
-        x, y = args
+    def fetch(args):
+        hit, row0, rs, fu, fv = args
+        valid = hit.valid
+        idx = jnp.where(valid, hit.index, 0)
+        fu0, fv0 = jnp.where(valid, 1 - fu, 0), 1 - fv
+        corners = ((row0, fu0 * fv0), (row0 + 1, fu * fv0), (row0 + rs, fu0 * fv))
+        corners += ((row0 + rs + 1, jnp.where(valid, fu, 0) * fv),)
+        texels = [
+            sum(wt * table[c][i] for i, wt in corners) if lit or c >= 3 else None
+            for c in range(channels)
+        ]
+        if not specular:
+            return texels, {}
+        got = {
+            "shininess": per_tri["shininess"][idx],
+            "colour": [col[idx] for col in per_tri["colour"]],
+            "normal": _shading_normal(per_tri, idx, hit.u, hit.v),
+        }
+        return texels, got
+
+    def light(args):
+        # One output per light: each is written once, not again for each channel.
+        got, vis, t, x, y = args
+        d = direction(x, y)
+        point = [eye[c] + t * d[c] for c in range(3)]
+        return _specular_factors(structure, params, got["normal"], d, point, got["shininess"], vis)
+
+    def combine(args):
+        texels, colour, factors = args
+        xyz = texels[:3] if lit else [0, 0, 0]
+        for li, f in enumerate(factors):
+            xyz = [xyz[c] + f * colour[3 * li + c] for c in range(3)]
+        return tuple(
+            (m[r, 0] * xyz[0] + m[r, 1] * xyz[1] + m[r, 2] * xyz[2]) * exposure for r in range(3)
+        )
+
+    def shade_block(pixel_xy):
+        x, y = _to_plane(*pixel_xy, structure.width, structure.height, cam)
         hit, row0, rs, fu, fv = jax.lax.map(visible, (x, y))
-
-        def fetch(args):
-            hit, row0, rs, fu, fv = args
-            valid = hit.valid
-            idx = jnp.where(valid, hit.index, 0)
-            fu0, fv0 = jnp.where(valid, 1 - fu, 0), 1 - fv
-            corners = ((row0, fu0 * fv0), (row0 + 1, fu * fv0), (row0 + rs, fu0 * fv))
-            corners += ((row0 + rs + 1, jnp.where(valid, fu, 0) * fv),)
-            texels = [sum(wt * table[c][i] for i, wt in corners) for c in range(channels)]
-            if not specular:
-                return texels, {}
-            got = {
-                "shininess": per_tri["shininess"][idx],
-                "colour": [col[idx] for col in per_tri["colour"]],
-                "normal": _shading_normal(per_tri, idx, hit.u, hit.v),
-            }
-            return texels, got
-
         texels, got = jax.lax.map(fetch, (hit, row0, rs, fu, fv))
-
-        def light(args):
-            # One output per light: each is written once, not again for each channel.
-            got, vis, t, x, y = args
-            d = direction(x, y)
-            point = [eye[c] + t * d[c] for c in range(3)]
-            return _specular_factors(
-                structure, params, got["normal"], d, point, got["shininess"], vis
-            )
-
-        def combine(args):
-            texels, colour, factors = args
-            xyz = texels[:3]
-            for li, f in enumerate(factors):
-                xyz = [xyz[c] + f * colour[3 * li + c] for c in range(3)]
-            return tuple(
-                (m[r, 0] * xyz[0] + m[r, 1] * xyz[1] + m[r, 2] * xyz[2]) * exposure
-                for r in range(3)
-            )
-
         if specular:
             factors = jax.lax.map(light, (got, texels[3:], hit.t, x, y))
             rgb = jax.lax.map(combine, (texels, got["colour"], factors))
         else:
             rgb = jax.lax.map(combine, (texels, [], []))
-        return rgb
+        return rgb, jnp.where(hit.valid, hit.index, -1)
 
-    if n_blocks == 1:
-        rgb = block((x[0], y[0]))  # 3 of (k, size)
-    else:
-        rgb = jax.lax.map(block, (x, y))  # 3 of (n_blocks, k, size)
-    return jnp.stack([c.reshape(-1)[:n] for c in rgb], axis=-1).reshape(h, w, 3)
+    return shade_block
 
 
 def _shading_normal(per_tri, idx, u, v):

@@ -34,6 +34,7 @@ __all__ = [
     "load_mesh",
     "primitive",
     "rotation_matrix",
+    "surface_ids",
     "texel_coordinates",
     "texel_corners",
     "texture_layout",
@@ -482,6 +483,45 @@ class TextureLayout:
     def lookup_arrays(self) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
         """`(res_s, res_t, offset)` as JAX arrays, for `texel_coordinates`."""
         return jnp.asarray(self.res_s), jnp.asarray(self.res_t), jnp.asarray(self.offset)
+
+
+def surface_ids(tris: np.ndarray, group: np.ndarray) -> np.ndarray:
+    """(T,) int32: one id per flat surface made of several triangles.
+
+    Triangles get the same id when they share an edge (both vertices equal),
+    face the same way in one plane and have the same `group` (e.g. object and material): the
+    two halves of a quad, a wall of the room. The camera's adaptive
+    supersampling treats the seam between them as no edge. `tris`, (T, 3, 3),
+    are in one frame per group (an object's local vertices), so the ids hold
+    for any placement of the object.
+    """
+    tris = np.asarray(tris, np.float64)
+    t = len(tris)
+    parent = np.arange(t)
+
+    def root(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    normal = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    length = np.linalg.norm(normal, axis=-1)
+    ok = length > 0
+    unit = np.where(ok[:, None], normal / np.where(ok, length, 1)[:, None], 0)
+    edges = {}
+    for i in np.flatnonzero(ok):
+        for a, b in ((0, 1), (1, 2), (2, 0)):
+            key = tuple(sorted((tuple(tris[i, a]), tuple(tris[i, b])))) + (int(group[i]),)
+            edges.setdefault(key, []).append(i)
+    for members in edges.values():
+        for i in members[1:]:
+            j = members[0]
+            # Sharing an edge, they are coplanar iff their normals agree.
+            if float(unit[i] @ unit[j]) > 1 - 1e-9:
+                parent[root(i)] = root(j)
+    ids = np.asarray([root(i) for i in range(t)])
+    return np.unique(ids, return_inverse=True)[1].astype(np.int32)
 
 
 def canonical_vertex_order(tri: np.ndarray) -> np.ndarray:

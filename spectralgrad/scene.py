@@ -71,6 +71,9 @@ class Structure:
     # Per material: "" (not fluorescent), "gaussian" (low rank) or "dense" (measured).
     material_fluorescence: tuple[str, ...] = ()
     grid_note: str = ""
+    # render.adaptive_supersampling, where the camera pass can use it (no glass,
+    # brute-force nearest hits) and supersampling > 1.
+    adaptive_supersampling: bool = False
 
     @property
     def light_count(self) -> int:
@@ -110,11 +113,17 @@ class Structure:
                 if not self.any_specular
                 else ("no light" if lights == 0 else "per pixel"),
             ),
-            ("camera", True, f"{self.width}x{self.height}, {self.supersampling**2} rays/pixel"),
+            ("camera", True, self._camera_line()),
             self.optics.pass_line(self.grid.bins),
             self._fluorescence_pass(),
         ]
         return out
+
+    def _camera_line(self) -> str:
+        size, n = f"{self.width}x{self.height}", self.supersampling**2
+        if self.adaptive_supersampling:
+            return f"{size}, 1 ray/pixel, {n} at geometric edges (adaptive supersampling)"
+        return f"{size}, {n} rays/pixel"
 
     def _fluorescence_pass(self) -> tuple[str, bool, str]:
         kinds = dict(zip(self.material_names, self.material_fluorescence))
@@ -509,7 +518,12 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
     accelerate = r["acceleration"] == "clusters" or (
         r["acceleration"] == "auto" and len(world_tris) >= accel.ACCELERATE_ABOVE
     )
+    tri_object = np.concatenate([np.full(b - a, k) for k, (a, b) in enumerate(slices)])
+    surface = geometry.surface_ids(
+        local_tris, tri_object * len(material_index) + np.asarray(tri_material)
+    )
     data = {
+        "surface": surface,
         "local_tris": local_tris.astype(dtype),
         "local_normals": np.concatenate(normals).astype(dtype),
         "tri_material": np.asarray(tri_material, np.int32),
@@ -574,6 +588,12 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
             for mat in cfg["materials"].values()
         ),
         grid_note=grid_note,
+        adaptive_supersampling=bool(
+            r["adaptive_supersampling"]
+            and r["supersampling"] > 1
+            and not accelerate
+            and all(m["type"] != "dielectric" for m in cfg["materials"].values())
+        ),
     )
     params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), params)
     data = {k: jnp.asarray(v) for k, v in data.items()}

@@ -182,6 +182,12 @@ RENDER = {
     "supersampling": Field(
         "int", 1, "camera rays per pixel along each axis (n x n, box filtered)", "", low=1, high=16
     ),
+    "adaptive_supersampling": Field(
+        "bool",
+        True,
+        "supersample only pixels at geometric edges (nearest triangle changes, or a vertex);"
+        " others get one centre ray. Scenes without glass or cluster culling",
+    ),
     "texel_density": Field(
         "float",
         8.0,

@@ -422,9 +422,10 @@ def test_the_pinhole_camera_pass_equals_the_general_ray_caster(tmp_path):
     """The camera pass of a glass-free brute-force scene (edge functions, three
     chunked loops, channel-major texels) renders what the general path renders:
     Möller–Trumbore nearest hits and `shade`, with specular from a point and a
-    directional light, smooth and flat normals, supersampling and a missed
-    background (float64, rtol 1e-10). Its gradient with respect to the camera and
-    a light agrees too."""
+    directional light on the ball (added in a second loop over just its pixels,
+    since the floor has none), smooth and flat normals, full supersampling and a
+    missed background (float64, rtol 1e-10). Its gradient with respect to the
+    camera and a light agrees too."""
     import trimesh
 
     from spectralgrad import camera
@@ -435,6 +436,7 @@ def test_the_pinhole_camera_pass_equals_the_general_ray_caster(tmp_path):
             "render.width": 24,
             "render.height": 18,
             "render.supersampling": 2,
+            "render.adaptive_supersampling": False,
             "render.chunk": 256,
             "render.acceleration": "none",
             "camera.position": [0.5, 6.0, 5.0],
@@ -445,7 +447,6 @@ def test_the_pinhole_camera_pass_equals_the_general_ray_caster(tmp_path):
                 "intensity": 2.0,
             },
             "materials.shiny": {"diffuse": 0.3, "specular": 0.6, "shininess": 30.0},
-            "materials.grey": {"diffuse": 0.5, "specular": 0.2, "shininess": 8.0},
             "objects.ball": {
                 "type": "mesh",
                 "file": str(tmp_path / "ball.ply"),
@@ -459,6 +460,7 @@ def test_the_pinhole_camera_pass_equals_the_general_ray_caster(tmp_path):
     scene = sg.load_scene(cfg)
     st, data = scene.structure, scene.data
     assert data.get("clusters") is None and not st.optics.any_dielectric
+    assert st.material_has_specular == (False, True) and not st.adaptive_supersampling
 
     lm = render_mod._lightmap_jit(st, data, scene.params)  # fixed: only the camera pass differs
 
@@ -489,3 +491,130 @@ def test_the_pinhole_camera_pass_equals_the_general_ray_caster(tmp_path):
         for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
             np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-8, atol=1e-12)
     assert np.abs(np.asarray(g_fast["lights"]["lamp"]["position"])).max() > 0
+
+
+def _edge_scene(tmp_path, **over):
+    import trimesh
+
+    trimesh.creation.icosphere(subdivisions=1, radius=1.0).export(tmp_path / "ball.ply")
+    cfg = plane_scene(
+        **{
+            "render.width": 20,
+            "render.height": 16,
+            "render.supersampling": 3,
+            "render.chunk": 256,
+            "render.acceleration": "none",
+            "camera.position": [0.5, 6.0, 5.0],
+            "lights.sun": {
+                "type": "directional",
+                "direction": [-0.3, -1.0, -0.2],
+                "spectrum": 1.0,
+                "intensity": 2.0,
+            },
+            "materials.shiny": {"diffuse": 0.3, "specular": 0.6, "shininess": 30.0},
+            "objects.ball": {
+                "type": "mesh",
+                "file": str(tmp_path / "ball.ply"),
+                "material": "shiny",
+                "smooth": True,
+                "position": [0.0, 1.0, 0.0],
+            },
+            "objects.box": {
+                "type": "cube",
+                "material": "grey",
+                "scale": 0.8,
+                "position": [-1.6, 0.4, 0.6],
+            },
+            "objects.floor.scale": 6.0,
+            **over,
+        }
+    )
+    return sg.load_scene(cfg)
+
+
+def test_adaptive_supersampling_refines_exactly_the_edge_pixels(tmp_path):
+    """With `render.adaptive_supersampling` each pixel at a geometric edge is the
+    full 3 x 3 render's pixel, every other pixel the one-ray render's (float64,
+    rtol 1e-10), and the gradient with respect to camera, lights and materials
+    is that of the same combination: which pixels are refined depends on the
+    geometry only. Small blocks make several of them run and the rest be
+    skipped."""
+    from spectralgrad import camera, raycast
+
+    grey = {"diffuse": 0.5}  # no specular: the specular term goes through its own loop
+    adaptive = _edge_scene(tmp_path, **{"materials.grey": grey})
+    full = _edge_scene(tmp_path, **{"materials.grey": grey, "render.adaptive_supersampling": False})
+    one = _edge_scene(tmp_path, **{"materials.grey": grey, "render.supersampling": 1})
+    assert adaptive.structure.adaptive_supersampling and not full.structure.adaptive_supersampling
+    lm = render_mod._lightmap_jit(full.structure, full.data, full.params)
+
+    def image(scene):
+        return jax.jit(lambda p: render_mod.camera_only(scene.structure, scene.data, p, lm))
+
+    # The flags, from one Möller–Trumbore hit per pixel centre (row-major).
+    st, params = adaptive.structure, adaptive.params
+    cam = params["camera"]
+    world, _ = render_mod._prepare(st, adaptive.data, params)
+    px, py = np.meshgrid(np.arange(st.width) + 0.5, np.arange(st.height) + 0.5)
+    x, y = camera._to_plane(
+        jnp.asarray(px.ravel()), jnp.asarray(py.ravel()), st.width, st.height, cam
+    )
+    o, d = camera._rays(x, y, camera.camera_basis(cam), cam["position"])
+    hit = raycast.nearest_hit(o, d, world.tri, st.ray_eps)
+    index = jnp.where(hit.valid, hit.index, -1).reshape(st.height, st.width)
+    surface = jnp.where(index >= 0, adaptive.data["surface"][jnp.maximum(index, 0)], -1)
+    flag = np.asarray(camera.edge_pixels(surface, world.tri, cam))
+    assert 0.1 < flag.mean() < 0.7 and (np.asarray(index) == -1).any()
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(camera, "_SPARSE_BLOCK_RAYS", 90)  # 10 pixels at 3 x 3, 90 at 1
+        f_adaptive = image(adaptive)
+        got = np.asarray(f_adaptive(params))
+        w = jnp.asarray(np.random.default_rng(0).uniform(0.5, 1.5, got.shape))
+        g_adaptive = jax.jit(jax.grad(lambda p: jnp.sum(w * f_adaptive(p) ** 2)))(params)
+    f_full, f_one = image(full), image(one)
+    want = np.where(flag[..., None], np.asarray(f_full(params)), np.asarray(f_one(params)))
+    np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-13)
+    assert np.abs(np.asarray(f_full(params)) - np.asarray(f_one(params)))[flag].max() > 1e-2
+
+    def combined(p):
+        return jnp.where(jnp.asarray(flag)[..., None], f_full(p), f_one(p))
+
+    g_want = jax.jit(jax.grad(lambda p: jnp.sum(w * combined(p) ** 2)))(params)
+    for key in ("camera", "lights", "materials"):
+        leaves = zip(
+            jax.tree_util.tree_leaves(g_adaptive[key]), jax.tree_util.tree_leaves(g_want[key])
+        )
+        for a, b in leaves:
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-8, atol=1e-12)
+    assert np.abs(np.asarray(g_adaptive["lights"]["sun"]["direction"])).max() > 0
+
+
+def test_edge_pixels_flags_both_sides_of_a_change_and_pixels_holding_a_vertex():
+    """`camera.edge_pixels`: a pixel is flagged iff one of its 8 neighbours sees
+    another triangle (or nothing), or a vertex in front of the camera projects
+    into it; a vertex behind the camera flags nothing."""
+    from spectralgrad import camera
+
+    index = np.full((6, 8), 3, np.int32)
+    index[2:4, 3:6] = 7
+    cam = {
+        "position": jnp.zeros(3),
+        "look_at": jnp.asarray([0.0, 0.0, -1.0]),
+        "up": jnp.asarray([0.0, 1.0, 0.0]),
+        "fov": jnp.asarray(90.0),
+    }
+    far = jnp.asarray([[[0.0, 0.0, 10.0]] * 3])  # behind the camera: nothing
+    flag = np.asarray(camera.edge_pixels(jnp.asarray(index), far, cam))
+    want = np.zeros((6, 8), bool)
+    want[1:5, 2:7] = True
+    np.testing.assert_array_equal(flag, want)
+    # A triangle much smaller than a pixel at the image point (x, y) = (0.55, 0.2),
+    # on the plane z = -1 of this 90-degree camera: pixel (6, 2).
+    tiny = jnp.asarray(
+        [[[0.55 * 4 / 3, 0.2, -1.0], [0.551 * 4 / 3, 0.2, -1.0], [0.55 * 4 / 3, 0.201, -1.0]]]
+    )
+    flag = np.asarray(camera.edge_pixels(jnp.asarray(np.full((6, 8), 3, np.int32)), tiny, cam))
+    assert flag.sum() == 1
+    col, row = np.floor(np.asarray(camera.project(tiny[0, :1], 8, 6, cam))[0]).astype(int)
+    assert flag[row, col] and (col, row) == (int((0.55 + 1) * 4), int((1 - 0.2) * 3))
