@@ -97,6 +97,7 @@ def sweeps(scene, quick: bool) -> tuple[dict, list[dict]]:
             "wavelengths.bins": 84,
             "render.texel_density": 16.0,
             "render.supersampling": 3,
+            "render.adaptive_supersampling": False,
         }
         grid = [{}, {"wavelengths.bins": 14}, {"render.texel_density": 4.0}]
         base = {"render.width": 64, "render.height": 48}
@@ -107,6 +108,7 @@ def sweeps(scene, quick: bool) -> tuple[dict, list[dict]]:
         "wavelengths.bins": 420,
         "render.texel_density": 64.0,
         "render.supersampling": 4,
+        "render.adaptive_supersampling": False,  # every pixel 16 rays
     }
     default = {
         "render.width": w,
@@ -120,8 +122,10 @@ def sweeps(scene, quick: bool) -> tuple[dict, list[dict]]:
         grid.append({"wavelengths.bins": bins})
     for density in (5.0, 10.0, 20.0, 40.0):
         grid.append({"render.texel_density": density})
-    for ss in (1, 2, 3):
+    for ss in (1, 2, 3, 4):
         grid.append({"render.supersampling": ss})
+    # Every pixel supersampled, not only those at edges (what `adaptive` saves).
+    grid.append({"render.adaptive_supersampling": False})
     grid.append({"render.width": w // 2, "render.height": h // 2})
     for density, ss in ((10.0, 1), (20.0, 1), (40.0, 2), (40.0, 3)):
         grid.append({"render.texel_density": density, "render.supersampling": ss})

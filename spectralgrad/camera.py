@@ -350,16 +350,20 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded):
     """(H, W, 3) linear sRGB, for scenes without glass whose nearest hits are
     brute force.
 
-    **Supersampling.** Without `render.adaptive_supersampling`, every pixel is
-    the box-filtered mean of its `ss x ss` sub-pixel rays, as in the general
+    **Supersampling.** Without `structure.adaptive_supersampling`, every pixel
+    is the box-filtered mean of its `ss x ss` sub-pixel rays, as in the general
     path. With it, each pixel first gets one ray through its centre; then the
-    pixels at a geometric edge (`edge_pixels`: the nearest triangle differs
-    from one of the 8 neighbours', or a vertex projects into the pixel) get all
-    `ss x ss` rays instead, the same rays the full grid gives them.
+    pixels at a geometric edge (`edge_pixels`: the surface seen changes between
+    neighbouring pixels, or a vertex projects into the pixel) get all `ss x ss`
+    rays instead, the same rays the full grid gives them.
 
-    **Specular.** Where some material has no specular term, the first rays are
-    shaded without it (lit texture only), and Phong's specular term is added in
-    a second loop over just the rays whose triangle has one.
+    **Specular.** With `structure.specular_split` (some material has no
+    specular term), the first rays are shaded without it (lit texture only),
+    and Phong's specular term is added in a second loop over just the rays
+    whose triangle has one.
+
+    Both are decided at load time (`scene.SPARSE_CAMERA_FROM`: not for small
+    images, where compiling the loops costs more than they save).
 
     Which rays go through the second loops depends on the geometry and the
     camera only, never on material or light values, so a fit of those sees one
@@ -370,9 +374,9 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded):
     ss = structure.supersampling
     height, width = structure.height, structure.width
     dtype = world.tri.dtype
-    adaptive = ss > 1 and structure.adaptive_supersampling
-    has_spec = [structure.material_has_specular[m] for m in range(len(structure.material_names))]
-    split = structure.any_specular and structure.light_count > 0 and not all(has_spec)
+    adaptive = structure.adaptive_supersampling
+    has_spec = structure.material_has_specular
+    split = structure.specular_split
 
     def shader(terms):
         return _pinhole_shader(structure, data, params, world, lightmap, folded, terms)

@@ -43,6 +43,12 @@ __all__ = [
 ]
 
 
+# Images smaller than this (pixels) skip the camera's sparse loops: below it,
+# compiling them costs more than they save (a 128 x 128 fit compiles its
+# camera pass about twice as fast without them).
+SPARSE_CAMERA_FROM = 256 * 256
+
+
 @dataclass(frozen=True)
 class Structure:
     """The static part of a scene: hashable, decided at load time, never traced."""
@@ -71,9 +77,13 @@ class Structure:
     # Per material: "" (not fluorescent), "gaussian" (low rank) or "dense" (measured).
     material_fluorescence: tuple[str, ...] = ()
     grid_note: str = ""
-    # render.adaptive_supersampling, where the camera pass can use it (no glass,
-    # brute-force nearest hits) and supersampling > 1.
+    # The camera pass's sparse loops (camera._pinhole_pass), decided at load:
+    # adaptive supersampling (render.adaptive_supersampling, supersampling > 1)
+    # and specular in a loop of its own (some material has none). Both need a
+    # scene without glass or cluster culling, and an image of at least
+    # SPARSE_CAMERA_FROM pixels.
     adaptive_supersampling: bool = False
+    specular_split: bool = False
 
     @property
     def light_count(self) -> int:
@@ -543,6 +553,12 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
             measured = fluorescence.read_matrix_csv(base_dir / mat["fluorescence"]["file"])
             matrix = fluorescence.resample_matrix(*measured, grid)
             data[f"reradiation.{name}"] = matrix.astype(dtype)
+    has_specular = [("specular" in params["materials"][m]) for m in cfg["materials"]]
+    sparse = bool(
+        r["width"] * r["height"] >= SPARSE_CAMERA_FROM
+        and not accelerate
+        and all(m["type"] != "dielectric" for m in cfg["materials"].values())
+    )
     structure = Structure(
         grid=grid,
         width=r["width"],
@@ -588,12 +604,8 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
             for mat in cfg["materials"].values()
         ),
         grid_note=grid_note,
-        adaptive_supersampling=bool(
-            r["adaptive_supersampling"]
-            and r["supersampling"] > 1
-            and not accelerate
-            and all(m["type"] != "dielectric" for m in cfg["materials"].values())
-        ),
+        adaptive_supersampling=sparse and r["adaptive_supersampling"] and r["supersampling"] > 1,
+        specular_split=sparse and 0 < sum(has_specular) < len(has_specular) and bool(cfg["lights"]),
     )
     params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), params)
     data = {k: jnp.asarray(v) for k, v in data.items()}

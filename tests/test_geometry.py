@@ -478,3 +478,33 @@ def test_load_errors(tmp_path):
         "end_header\n0 0 0\n1 0 inf\n0 1 0\n3 0 1 2\n"
     )
     check_error(tmp_path / "inf.ply", "non-finite")
+
+
+def test_surface_ids_join_coplanar_edge_neighbours_of_one_group_only():
+    """`surface_ids`: the two halves of each side of a cube are one surface (6 in
+    all); a tetrahedron's and an icosphere's faces are all separate; a quad
+    folded along its diagonal, two triangles of one plane that share no edge, or
+    the halves of a quad in two groups stay apart."""
+    cube = g.primitive("cube", {}, "cube")
+    tris = cube.vertices[cube.faces]
+    ids = g.surface_ids(tris, np.zeros(len(tris), int))
+    assert len(np.unique(ids)) == 6
+    for k in range(6):  # each face group is one surface and no other
+        members = np.flatnonzero(np.asarray(cube.face_groups) == f"face{k}")
+        assert len(members) == 2 and len(np.unique(ids[members])) == 1
+    tet = g.primitive("tetrahedron", {}, "t")
+    assert len(np.unique(g.surface_ids(tet.vertices[tet.faces], np.zeros(4, int)))) == 4
+    ico = trimesh.creation.icosphere(subdivisions=1)
+    ids = g.surface_ids(ico.vertices[ico.faces], np.zeros(len(ico.faces), int))
+    assert len(np.unique(ids)) == len(ico.faces)
+
+    a, b, c, d = np.eye(3)[0], np.zeros(3), np.eye(3)[2], np.asarray([1.0, 0.0, 1.0])
+    flat = np.stack([[b, c, a], [a, c, d]])
+    assert len(np.unique(g.surface_ids(flat, np.zeros(2, int)))) == 1
+    folded = flat.copy()
+    folded[1, 2, 1] = 0.1  # lift the far corner out of the plane
+    assert len(np.unique(g.surface_ids(folded, np.zeros(2, int)))) == 2
+    assert len(np.unique(g.surface_ids(flat, np.asarray([0, 1])))) == 2
+    shift = np.asarray([2.0, 0.0, 0.0])
+    apart = np.stack([[b, c, a], [a + shift, c + shift, d + shift]])  # plane y = 0, no shared edge
+    assert len(np.unique(g.surface_ids(apart, np.zeros(2, int)))) == 2

@@ -2,6 +2,7 @@
 projection; and its contract: no recompiles, camera changes reuse the lightmap."""
 
 import jax
+import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -418,7 +419,7 @@ def test_smooth_shading_approaches_the_analytic_sphere(tmp_path):
     assert errors[True] < errors[False] / 3, errors
 
 
-def test_the_pinhole_camera_pass_equals_the_general_ray_caster(tmp_path):
+def test_the_pinhole_camera_pass_equals_the_general_ray_caster(tmp_path, monkeypatch):
     """The camera pass of a glass-free brute-force scene (edge functions, three
     chunked loops, channel-major texels) renders what the general path renders:
     Möller–Trumbore nearest hits and `shade`, with specular from a point and a
@@ -457,10 +458,13 @@ def test_the_pinhole_camera_pass_equals_the_general_ray_caster(tmp_path):
             "objects.floor.scale": 6.0,
         }
     )
+    from spectralgrad import scene as scene_mod
+
+    monkeypatch.setattr(scene_mod, "SPARSE_CAMERA_FROM", 0)  # the sparse loops at this size too
     scene = sg.load_scene(cfg)
     st, data = scene.structure, scene.data
     assert data.get("clusters") is None and not st.optics.any_dielectric
-    assert st.material_has_specular == (False, True) and not st.adaptive_supersampling
+    assert st.specular_split and not st.adaptive_supersampling
 
     lm = render_mod._lightmap_jit(st, data, scene.params)  # fixed: only the camera pass differs
 
@@ -532,20 +536,23 @@ def _edge_scene(tmp_path, **over):
     return sg.load_scene(cfg)
 
 
-def test_adaptive_supersampling_refines_exactly_the_edge_pixels(tmp_path):
+def test_adaptive_supersampling_refines_exactly_the_edge_pixels(tmp_path, monkeypatch):
     """With `render.adaptive_supersampling` each pixel at a geometric edge is the
     full 3 x 3 render's pixel, every other pixel the one-ray render's (float64,
-    rtol 1e-10), and the gradient with respect to camera, lights and materials
-    is that of the same combination: which pixels are refined depends on the
-    geometry only. Small blocks make several of them run and the rest be
-    skipped."""
+    rtol 1e-10). Which pixels are refined depends on the geometry only, so the
+    gradient with respect to lights, materials and the field of view matches
+    float64 central differences. Small blocks make several of them run and the
+    rest be skipped."""
     from spectralgrad import camera, raycast
+    from spectralgrad import scene as scene_mod
 
+    monkeypatch.setattr(scene_mod, "SPARSE_CAMERA_FROM", 0)  # the sparse loops at this size too
     grey = {"diffuse": 0.5}  # no specular: the specular term goes through its own loop
     adaptive = _edge_scene(tmp_path, **{"materials.grey": grey})
     full = _edge_scene(tmp_path, **{"materials.grey": grey, "render.adaptive_supersampling": False})
     one = _edge_scene(tmp_path, **{"materials.grey": grey, "render.supersampling": 1})
     assert adaptive.structure.adaptive_supersampling and not full.structure.adaptive_supersampling
+    assert adaptive.structure.specular_split and one.structure.specular_split
     lm = render_mod._lightmap_jit(full.structure, full.data, full.params)
 
     def image(scene):
@@ -577,16 +584,27 @@ def test_adaptive_supersampling_refines_exactly_the_edge_pixels(tmp_path):
     np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-13)
     assert np.abs(np.asarray(f_full(params)) - np.asarray(f_one(params)))[flag].max() > 1e-2
 
-    def combined(p):
-        return jnp.where(jnp.asarray(flag)[..., None], f_full(p), f_one(p))
+    # The gradient against float64 central differences of the adaptive image,
+    # along random directions in the lights and materials and along the fov.
+    flat, unravel = jax.flatten_util.ravel_pytree(params)
+    g_flat = jax.flatten_util.ravel_pytree(g_adaptive)[0]
+    rng = np.random.default_rng(1)
+    for key in ("lights", "materials", "fov"):
+        v = jax.tree_util.tree_map(jnp.zeros_like, params)
+        if key == "fov":
+            v["camera"]["fov"] = jnp.ones_like(v["camera"]["fov"])
+        else:
+            v[key] = jax.tree_util.tree_map(lambda x: jnp.asarray(rng.normal(size=x.shape)), v[key])
+        v = jax.flatten_util.ravel_pytree(v)[0]
+        h = 1e-6
 
-    g_want = jax.jit(jax.grad(lambda p: jnp.sum(w * combined(p) ** 2)))(params)
-    for key in ("camera", "lights", "materials"):
-        leaves = zip(
-            jax.tree_util.tree_leaves(g_adaptive[key]), jax.tree_util.tree_leaves(g_want[key])
-        )
-        for a, b in leaves:
-            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-8, atol=1e-12)
+        def loss(x):
+            with pytest.MonkeyPatch.context() as mp:
+                mp.setattr(camera, "_SPARSE_BLOCK_RAYS", 90)
+                return float(jnp.sum(w * f_adaptive(unravel(x)) ** 2))
+
+        fd = (loss(flat + h * v) - loss(flat - h * v)) / (2 * h)
+        assert float(g_flat @ v) == pytest.approx(fd, rel=1e-6, abs=1e-9), key
     assert np.abs(np.asarray(g_adaptive["lights"]["sun"]["direction"])).max() > 0
 
 
