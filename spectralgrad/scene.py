@@ -121,13 +121,19 @@ class Structure:
                 self.any_specular and lights > 0,
                 "no material has a specular term"
                 if not self.any_specular
-                else ("no light" if lights == 0 else "per pixel"),
+                else ("no light" if lights == 0 else self._specular_line()),
             ),
             ("camera", True, self._camera_line()),
             self.optics.pass_line(self.grid.bins),
             self._fluorescence_pass(),
         ]
         return out
+
+    def _specular_line(self) -> str:
+        if not self.specular_split:
+            return "per pixel"
+        names = [m for m, h in zip(self.material_names, self.material_has_specular) if h]
+        return f"per pixel, in a loop over the pixels of {', '.join(names)} only"
 
     def _camera_line(self) -> str:
         size, n = f"{self.width}x{self.height}", self.supersampling**2
