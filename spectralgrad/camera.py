@@ -374,9 +374,9 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded):
     ss = structure.supersampling
     height, width = structure.height, structure.width
     dtype = world.tri.dtype
-    adaptive = structure.adaptive_supersampling
+    adaptive = structure.adaptive_supersampling and ss > 1
     has_spec = structure.material_has_specular
-    split = structure.specular_split
+    split = structure.specular_split and any(has_spec) and not all(has_spec)
 
     def shader(terms):
         return _pinhole_shader(structure, data, params, world, lightmap, folded, terms)

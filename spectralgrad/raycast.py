@@ -300,20 +300,34 @@ def _pinhole_impl(eye, directions, tri, x, y, basis, tmin):
     length = jnp.sqrt(sum((f[c] + x * r[c] + y * up[c]) ** 2 for c in range(3)))
     wmax = length / tmin if tmin > 0 else jnp.full_like(x, jnp.inf)  # t > tmin  <=>  w < wmax
 
-    def step(carry, xs):
-        best_w, best_i = carry
-        i, ki = xs
+    # Triangles that can meet no ray of this batch are skipped: an edge function
+    # (or w) is affine, so its largest value over the batch's bounding box of
+    # (x, y) is at a corner; if that is negative for any row, no ray hits. The
+    # others are tested in their own order, so ties go the same way.
+    lo_x, hi_x, lo_y, hi_y = jnp.min(x), jnp.max(x), jnp.min(y), jnp.max(y)
+    top = (
+        k[..., 0]
+        + jnp.maximum(k[..., 1] * lo_x, k[..., 1] * hi_x)
+        + jnp.maximum(k[..., 2] * lo_y, k[..., 2] * hi_y)
+    )  # (T, 4)
+    keep = jnp.all(top[:, :3] >= 0, axis=1) & (top[:, 3] > 0)
+    order = jnp.argsort(~keep, stable=True).astype(jnp.int32)  # kept first, in order
+    count = jnp.sum(keep)
+
+    def step(state):
+        j, best_w, best_i = state
+        i = order[j]
+        ki = k[i]
         e0 = ki[0, 0] + ki[0, 1] * x + ki[0, 2] * y
         e1 = ki[1, 0] + ki[1, 1] * x + ki[1, 2] * y
         e2 = ki[2, 0] + ki[2, 1] * x + ki[2, 2] * y
         w = ki[3, 0] + ki[3, 1] * x + ki[3, 2] * y
         hit = (e0 >= 0) & (e1 >= 0) & (e2 >= 0) & (w > best_w) & (w < wmax)
-        return (jnp.where(hit, w, best_w), jnp.where(hit, i, best_i)), None
+        return j + 1, jnp.where(hit, w, best_w), jnp.where(hit, i, best_i)
 
     n = x.shape[0]
-    init = (jnp.zeros((n,), dtype), jnp.full((n,), -1, jnp.int32))
-    ids = jnp.arange(tri.shape[0], dtype=jnp.int32)
-    (w, index), _ = jax.lax.scan(step, init, (ids, k), unroll=UNROLL)
+    init = (jnp.int32(0), jnp.zeros((n,), dtype), jnp.full((n,), -1, jnp.int32))
+    _, w, index = jax.lax.while_loop(lambda s: s[0] < count, step, init)
     valid = index >= 0
     safe = jnp.where(valid, index, 0)
     # The chosen triangle's barycentrics from its own edge functions.

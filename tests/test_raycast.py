@@ -138,6 +138,29 @@ def test_pinhole_hit_equals_moller_trumbore_everywhere():
             np.testing.assert_allclose(np.asarray(p), np.asarray(q), rtol=1e-9, atol=1e-9)
 
 
+def test_pinhole_hit_skips_only_triangles_no_ray_of_the_batch_can_meet():
+    """Batches of rays in small windows of the image plane, where most of the
+    soup's triangles are skipped (their edge functions are negative over the
+    window), still find Möller–Trumbore's triangle, t, u and v (float64)."""
+    eye = jnp.zeros(3)
+    forward, right, up = jnp.eye(3)[2], jnp.eye(3)[0], jnp.eye(3)[1]
+    tri = _random_soup(4)
+    rng = np.random.default_rng(5)
+    hits = 0
+    for cx, cy in rng.uniform(-2.0, 2.0, (12, 2)):
+        x = jnp.asarray(cx + rng.uniform(-0.1, 0.1, 300))
+        y = jnp.asarray(cy + rng.uniform(-0.1, 0.1, 300))
+        d = forward + x[:, None] * right + y[:, None] * up
+        d = d / jnp.linalg.norm(d, axis=1, keepdims=True)
+        a = raycast.nearest_hit(jnp.broadcast_to(eye, d.shape), d, tri, 1e-6)
+        b = raycast.pinhole_hit(eye, (forward, right, up), x, y, d, tri, 1e-6)
+        np.testing.assert_array_equal(np.asarray(b.index), np.asarray(a.index))
+        for p, q in ((b.t, a.t), (b.u, a.u), (b.v, a.v)):
+            np.testing.assert_allclose(np.asarray(p), np.asarray(q), rtol=1e-9, atol=1e-9)
+        hits += int(jnp.sum(a.index >= 0))
+    assert hits > 1000
+
+
 def test_pinhole_hit_respects_tmin_and_a_tilted_camera():
     eye = jnp.array([0.3, -0.2, -1.0])
     forward = jnp.array([0.1, 0.2, 1.0]) / jnp.linalg.norm(jnp.array([0.1, 0.2, 1.0]))
