@@ -73,6 +73,8 @@ SG_KNOBS = [
     (2.5, 1, 14),
     (5.0, 1, 21),
     (10.0, 2, 42),
+    (10.0, 4, 42),  # adaptive supersampling makes more rays at edges cheap
+    (15.0, 4, 42),
     (20.0, 3, 42),
     (30.0, 4, 42),
     (40.0, 6, 84),
