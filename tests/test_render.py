@@ -427,36 +427,11 @@ def test_the_pinhole_camera_pass_equals_the_general_ray_caster(tmp_path, monkeyp
     since the floor has none), smooth and flat normals, full supersampling and a
     missed background (float64, rtol 1e-10). Its gradient with respect to the
     camera and a light agrees too."""
-    import trimesh
-
     from spectralgrad import camera
 
-    trimesh.creation.icosphere(subdivisions=1, radius=1.0).export(tmp_path / "ball.ply")
-    cfg = plane_scene(
-        **{
-            "render.width": 24,
-            "render.height": 18,
-            "render.supersampling": 2,
-            "render.adaptive_supersampling": False,
-            "render.chunk": 256,
-            "render.acceleration": "none",
-            "camera.position": [0.5, 6.0, 5.0],
-            "lights.sun": {
-                "type": "directional",
-                "direction": [-0.3, -1.0, -0.2],
-                "spectrum": 1.0,
-                "intensity": 2.0,
-            },
-            "materials.shiny": {"diffuse": 0.3, "specular": 0.6, "shininess": 30.0},
-            "objects.ball": {
-                "type": "mesh",
-                "file": str(tmp_path / "ball.ply"),
-                "material": "shiny",
-                "smooth": True,
-                "position": [0.0, 1.0, 0.0],
-            },
-            "objects.floor.scale": 6.0,
-        }
+    cfg = _ball_config(
+        tmp_path,
+        **{"render.width": 24, "render.height": 18, "render.adaptive_supersampling": False},
     )
     from spectralgrad import scene as scene_mod
 
@@ -497,15 +472,15 @@ def test_the_pinhole_camera_pass_equals_the_general_ray_caster(tmp_path, monkeyp
     assert np.abs(np.asarray(g_fast["lights"]["lamp"]["position"])).max() > 0
 
 
-def _edge_scene(tmp_path, **over):
+def _ball_config(tmp_path, **over):
+    """A smooth shiny ball on the floor under a point lamp and the sun, seen
+    obliquely (background at the top), 2 x 2 supersampling, brute force."""
     import trimesh
 
     trimesh.creation.icosphere(subdivisions=1, radius=1.0).export(tmp_path / "ball.ply")
-    cfg = plane_scene(
+    return plane_scene(
         **{
-            "render.width": 20,
-            "render.height": 16,
-            "render.supersampling": 3,
+            "render.supersampling": 2,
             "render.chunk": 256,
             "render.acceleration": "none",
             "camera.position": [0.5, 6.0, 5.0],
@@ -523,15 +498,23 @@ def _edge_scene(tmp_path, **over):
                 "smooth": True,
                 "position": [0.0, 1.0, 0.0],
             },
-            "objects.box": {
-                "type": "cube",
-                "material": "grey",
-                "scale": 0.8,
-                "position": [-1.6, 0.4, 0.6],
-            },
             "objects.floor.scale": 6.0,
             **over,
         }
+    )
+
+
+def _edge_scene(tmp_path, **over):
+    box = {"type": "cube", "material": "grey", "scale": 0.8, "position": [-1.6, 0.4, 0.6]}
+    cfg = _ball_config(
+        tmp_path,
+        **{
+            "render.width": 20,
+            "render.height": 16,
+            "render.supersampling": 3,
+            "objects.box": box,
+            **over,
+        },
     )
     return sg.load_scene(cfg)
 
