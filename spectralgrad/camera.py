@@ -385,8 +385,9 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded):
     w = width * grid
     n = height * grid * w
     xy = functools.partial(_grid_xy, w=w, ss=grid, dtype=dtype)
-    rgb, index = _run_blocks(shader("diffuse" if split else "all"), n, structure.chunk, xy)
-    loops = []  # (terms, flag, positions, rays per entry, how to scatter)
+    rgb, hit = _run_blocks(shader("diffuse" if split else "all"), n, structure.chunk, xy)
+    index = hit.index  # -1 for none
+    loops = []  # (terms, flag, positions, rays per entry, known hits, how to scatter)
     if adaptive:
         surface = jnp.where(index >= 0, data["surface"][jnp.maximum(index, 0)], -1)
         edge = edge_pixels(surface.reshape(height, width), world.tri, cam).reshape(-1)
@@ -398,7 +399,7 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded):
             col, row = (p % width).astype(dtype), (p // width).astype(dtype)
             return col[:, None] + sub_x, row[:, None] + sub_y
 
-        loops.append(("all", edge, subpixels, ss * ss, "set"))
+        loops.append(("all", edge, subpixels, ss * ss, None, "set"))
     if split:
         spec_tri = jnp.asarray(has_spec)[data["tri_material"]]
         flag = (index >= 0) & spec_tri[jnp.maximum(index, 0)]
@@ -409,9 +410,9 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded):
             x, y = xy(r)
             return x[:, None], y[:, None]
 
-        loops.append(("specular", flag, centre, 1, "add"))
-    for terms, flag, positions, rays, how in loops:
-        values, where = _sparse(shader(terms), flag, positions, rays, dtype, flag.shape[0])
+        loops.append(("specular", flag, centre, 1, hit, "add"))  # the first loop's rays
+    for terms, flag, positions, rays, given, how in loops:
+        values, where = _sparse(shader(terms), flag, positions, rays, dtype, given)
         rgb = getattr(rgb.at[where], how)(values, mode="drop")
     return rgb.reshape(height, grid, width, grid, 3).mean(axis=(1, 3))
 
@@ -430,22 +431,22 @@ def _compact(flag, size: int):
     return out.at[slot].set(jnp.arange(n, dtype=jnp.int32), mode="drop")
 
 
-def _sparse(shade_block, flag, positions, rays: int, dtype, size: int):
-    """Shade the flagged entries of `flag` (n,), at most `size` of them: `rays`
-    rays each, averaged.
+def _sparse(shade_block, flag, positions, rays: int, dtype, given=None):
+    """Shade the flagged entries of `flag` (n,): `rays` rays each, averaged.
 
     The flagged indices are packed to the front (`_compact`) and shaded in
     blocks of `_SPARSE_BLOCK_RAYS // rays` entries, each block under a
     `lax.cond` that skips it once they are used up. `positions(p)` gives the
-    (entries, rays) pixel positions of the rays of entries `p`.
+    (entries, rays) pixel positions of the rays of entries `p`; `given`, an
+    optional (n,) `raycast.Hit` (with `rays` 1): their nearest hits, known.
 
     **Returns:** `(values, where)`: (B * per, 3) linear sRGB and the entries
     they belong to (`n`, out of range, for padding: scatter them with
     `mode="drop"`).
     """
     n = flag.shape[0]
-    per = max(1, min(_SPARSE_BLOCK_RAYS // rays, size))
-    blocks = -(-size // per)
+    per = max(1, min(_SPARSE_BLOCK_RAYS // rays, n))
+    blocks = -(-n // per)
     count = jnp.sum(flag)
     where = _compact(flag, blocks * per).reshape(blocks, per)
     chunks = 2 if per * rays % 2 == 0 else 1  # the shader's loops want (chunks, size)
@@ -454,8 +455,12 @@ def _sparse(shade_block, flag, positions, rays: int, dtype, size: int):
         b, p = args
 
         def run(p):
-            px, py = positions(jnp.minimum(p, n - 1))
-            rgb, _ = shade_block((px.reshape(chunks, -1), py.reshape(chunks, -1)))
+            p = jnp.minimum(p, n - 1)
+            px, py = positions(p)
+            known = None
+            if given is not None:
+                known = jax.tree_util.tree_map(lambda a: a[p].reshape(chunks, -1), given)
+            rgb, _ = shade_block((px.reshape(chunks, -1), py.reshape(chunks, -1)), known)
             return tuple(c.reshape(per, rays).mean(axis=1) for c in rgb)
 
         def skip(p):
@@ -513,7 +518,7 @@ def _run_blocks(shade_block, n: int, chunk: int, pixel_xy):
     arrays, so nothing is copied between them; blocks bound the memory those
     arrays take.
 
-    **Returns:** `(rgb, index)`: (n, 3) linear sRGB and (n,) nearest triangle (-1 for none).
+    **Returns:** `(rgb, hit)`: (n, 3) linear sRGB and the (n,) `raycast.Hit`.
     """
     n_chunks = max(2, -(-n // chunk))
     n_blocks = -(-n_chunks // _CHUNKS_PER_BLOCK)
@@ -526,11 +531,11 @@ def _run_blocks(shade_block, n: int, chunk: int, pixel_xy):
 def _blocks_of(shade_block, ray, n, pixel_xy):
     shape = ray.shape
     if shape[0] == 1:
-        rgb, index = shade_block(pixel_xy(ray[0]))
+        rgb, hit = shade_block(pixel_xy(ray[0]))
     else:
-        rgb, index = jax.lax.map(lambda r: shade_block(pixel_xy(r)), ray)
+        rgb, hit = jax.lax.map(lambda r: shade_block(pixel_xy(r)), ray)
     rgb = jnp.stack([c.reshape(-1)[:n] for c in rgb], axis=-1)
-    return rgb, index.reshape(-1)[:n]
+    return rgb, jax.tree_util.tree_map(lambda a: a.reshape(-1)[:n], hit)
 
 
 def _pinhole_shader(structure, data, params, world, lightmap, folded, terms: str = "all"):
@@ -539,9 +544,10 @@ def _pinhole_shader(structure, data, params, world, lightmap, folded, terms: str
     `terms`: "all" (lit texture plus specular), "diffuse" (the lit texture
     only) or "specular" (Phong's specular term only).
 
-    Returns `shade_block((px, py))`: from (k, size) continuous pixel positions
-    (pixel centres at +0.5), `(rgb, index)`: a tuple of 3 (k, size) linear sRGB
-    channels and the (k, size) nearest triangle (-1 for none).
+    Returns `shade_block((px, py), given=None)`: from (k, size) continuous pixel
+    positions (pixel centres at +0.5), `(rgb, hit)`: a tuple of 3 (k, size)
+    linear sRGB channels and the (k, size) `raycast.Hit`. `given`, a `Hit` of
+    (k, size) arrays: the rays' nearest hits, found before (not searched again).
 
     Primary visibility is `raycast.pinhole_hit` (edge functions, no division).
     Each block runs four loops over its (at least two) chunks: nearest hit and
@@ -625,16 +631,24 @@ def _pinhole_shader(structure, data, params, world, lightmap, folded, terms: str
             (m[r, 0] * xyz[0] + m[r, 1] * xyz[1] + m[r, 2] * xyz[2]) * exposure for r in range(3)
         )
 
-    def shade_block(pixel_xy):
+    def corners(hit):
+        idx = jnp.where(hit.valid, hit.index, 0)
+        row0, rs, fu, fv = geometry.texel_corners(layout, idx, hit.u, hit.v)
+        return hit, row0, rs, fu, fv
+
+    def shade_block(pixel_xy, given=None):
         x, y = _to_plane(*pixel_xy, structure.width, structure.height, cam)
-        hit, row0, rs, fu, fv = jax.lax.map(visible, (x, y))
+        if given is None:
+            hit, row0, rs, fu, fv = jax.lax.map(visible, (x, y))
+        else:  # these rays' nearest hits, already found
+            hit, row0, rs, fu, fv = jax.lax.map(corners, given)
         texels, got = jax.lax.map(fetch, (hit, row0, rs, fu, fv))
         if specular:
             factors = jax.lax.map(light, (got, texels[3:], hit.t, x, y))
             rgb = jax.lax.map(combine, (texels, got["colour"], factors))
         else:
             rgb = jax.lax.map(combine, (texels, [], []))
-        return rgb, jnp.where(hit.valid, hit.index, -1)
+        return rgb, hit
 
     return shade_block
 
