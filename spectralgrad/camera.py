@@ -374,9 +374,8 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded):
     ss = structure.supersampling
     height, width = structure.height, structure.width
     dtype = world.tri.dtype
-    adaptive = structure.adaptive_supersampling and ss > 1
-    has_spec = structure.material_has_specular
-    split = structure.specular_split and any(has_spec) and not all(has_spec)
+    adaptive = structure.adaptive_supersampling
+    split = structure.specular_split
 
     def shader(terms):
         return _pinhole_shader(structure, data, params, world, lightmap, folded, terms)
@@ -401,7 +400,7 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded):
 
         loops.append(("all", edge, subpixels, ss * ss, None, "set"))
     if split:
-        spec_tri = jnp.asarray(has_spec)[data["tri_material"]]
+        spec_tri = jnp.asarray(structure.material_has_specular)[data["tri_material"]]
         flag = (index >= 0) & spec_tri[jnp.maximum(index, 0)]
         if adaptive:
             flag = flag & ~edge  # those are shaded in full
@@ -525,12 +524,8 @@ def _run_blocks(shade_block, n: int, chunk: int, pixel_xy):
     k = max(2, -(-n_chunks // n_blocks))
     size = -(-n // (n_blocks * k))
     ray = jnp.minimum(jnp.arange(n_blocks * k * size, dtype=jnp.int32), n - 1)
-    return _blocks_of(shade_block, ray.reshape(n_blocks, k, size), n, pixel_xy)
-
-
-def _blocks_of(shade_block, ray, n, pixel_xy):
-    shape = ray.shape
-    if shape[0] == 1:
+    ray = ray.reshape(n_blocks, k, size)
+    if n_blocks == 1:
         rgb, hit = shade_block(pixel_xy(ray[0]))
     else:
         rgb, hit = jax.lax.map(lambda r: shade_block(pixel_xy(r)), ray)
@@ -569,13 +564,15 @@ def _pinhole_shader(structure, data, params, world, lightmap, folded, terms: str
         inv = jax.lax.rsqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
         return [c * inv for c in d]
 
-    def visible(args):
-        x, y = args
-        d = jnp.stack(direction(x, y), axis=-1)
-        hit = raycast.pinhole_hit(eye, basis, x, y, d, world.tri, structure.ray_eps)
+    def corners(hit):
         idx = jnp.where(hit.valid, hit.index, 0)
         row0, rs, fu, fv = geometry.texel_corners(layout, idx, hit.u, hit.v)
         return hit, row0, rs, fu, fv
+
+    def visible(args):
+        x, y = args
+        d = jnp.stack(direction(x, y), axis=-1)
+        return corners(raycast.pinhole_hit(eye, basis, x, y, d, world.tri, structure.ray_eps))
 
     table = lightmap.table()  # (3 + L, X)
     m_t = data["tri_material"]
@@ -630,11 +627,6 @@ def _pinhole_shader(structure, data, params, world, lightmap, folded, terms: str
         return tuple(
             (m[r, 0] * xyz[0] + m[r, 1] * xyz[1] + m[r, 2] * xyz[2]) * exposure for r in range(3)
         )
-
-    def corners(hit):
-        idx = jnp.where(hit.valid, hit.index, 0)
-        row0, rs, fu, fv = geometry.texel_corners(layout, idx, hit.u, hit.v)
-        return hit, row0, rs, fu, fv
 
     def shade_block(pixel_xy, given=None):
         x, y = _to_plane(*pixel_xy, structure.width, structure.height, cam)

@@ -77,17 +77,27 @@ class Structure:
     # Per material: "" (not fluorescent), "gaussian" (low rank) or "dense" (measured).
     material_fluorescence: tuple[str, ...] = ()
     grid_note: str = ""
-    # The camera pass's sparse loops (camera._pinhole_pass), decided at load:
-    # adaptive supersampling (render.adaptive_supersampling, supersampling > 1)
-    # and specular in a loop of its own (some material has none). Both need a
-    # scene without glass or cluster culling, and an image of at least
-    # SPARSE_CAMERA_FROM pixels.
-    adaptive_supersampling: bool = False
-    specular_split: bool = False
+    # Whether the camera pass may use its sparse loops (camera._pinhole_pass),
+    # decided at load: no glass, no cluster culling, an image of at least
+    # SPARSE_CAMERA_FROM pixels. `adaptive_requested` is
+    # render.adaptive_supersampling.
+    sparse_camera: bool = False
+    adaptive_requested: bool = False
 
     @property
     def light_count(self) -> int:
         return len(self.light_names)
+
+    @property
+    def adaptive_supersampling(self) -> bool:
+        """The camera supersamples only pixels at geometric edges."""
+        return self.sparse_camera and self.adaptive_requested and self.supersampling > 1
+
+    @property
+    def specular_split(self) -> bool:
+        """The camera adds specular in a loop over just the pixels that have it."""
+        has = self.material_has_specular
+        return self.sparse_camera and self.light_count > 0 and any(has) and not all(has)
 
     @property
     def any_specular(self) -> bool:
@@ -559,11 +569,22 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
             measured = fluorescence.read_matrix_csv(base_dir / mat["fluorescence"]["file"])
             matrix = fluorescence.resample_matrix(*measured, grid)
             data[f"reradiation.{name}"] = matrix.astype(dtype)
-    has_specular = [("specular" in params["materials"][m]) for m in cfg["materials"]]
-    sparse = bool(
-        r["width"] * r["height"] >= SPARSE_CAMERA_FROM
-        and not accelerate
-        and all(m["type"] != "dielectric" for m in cfg["materials"].values())
+    optics = OpticsStructure(
+        index_models=tuple(
+            m["index_model"] if m["type"] == "dielectric" else None
+            for m in cfg["materials"].values()
+        ),
+        fresnel=tuple(m.get("fresnel", True) for m in cfg["materials"].values()),
+        beam_names=tuple(cfg["beams"]),
+        beam_patterns=tuple(b["pattern"] for b in cfg["beams"].values()),
+        beam_rays=tuple(b["rays"] for b in cfg["beams"].values()),
+        beam_bounces=tuple(b["bounces"] for b in cfg["beams"].values()),
+        beam_samples=tuple(b["wavelength_samples"] for b in cfg["beams"].values()),
+        beam_sigma=tuple(b["splat_sigma"] for b in cfg["beams"].values()),
+        beam_median=tuple(b["median_filter"] for b in cfg["beams"].values()),
+        beam_bins=tuple(beam_bins),
+        beam_dark=tuple(beam_dark),
+        glass_bounces=r["glass_bounces"],
     )
     structure = Structure(
         grid=grid,
@@ -586,23 +607,7 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
         triangle_count=int(len(local_tris)),
         texel_count=int(layout.count),
         spectra=tuple(spectra),
-        optics=OpticsStructure(
-            index_models=tuple(
-                m["index_model"] if m["type"] == "dielectric" else None
-                for m in cfg["materials"].values()
-            ),
-            fresnel=tuple(m.get("fresnel", True) for m in cfg["materials"].values()),
-            beam_names=tuple(cfg["beams"]),
-            beam_patterns=tuple(b["pattern"] for b in cfg["beams"].values()),
-            beam_rays=tuple(b["rays"] for b in cfg["beams"].values()),
-            beam_bounces=tuple(b["bounces"] for b in cfg["beams"].values()),
-            beam_samples=tuple(b["wavelength_samples"] for b in cfg["beams"].values()),
-            beam_sigma=tuple(b["splat_sigma"] for b in cfg["beams"].values()),
-            beam_median=tuple(b["median_filter"] for b in cfg["beams"].values()),
-            beam_bins=tuple(beam_bins),
-            beam_dark=tuple(beam_dark),
-            glass_bounces=r["glass_bounces"],
-        ),
+        optics=optics,
         material_fluorescence=tuple(
             ""
             if not mat.get("fluorescence")
@@ -610,8 +615,12 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
             for mat in cfg["materials"].values()
         ),
         grid_note=grid_note,
-        adaptive_supersampling=sparse and r["adaptive_supersampling"] and r["supersampling"] > 1,
-        specular_split=sparse and 0 < sum(has_specular) < len(has_specular) and bool(cfg["lights"]),
+        sparse_camera=bool(
+            r["width"] * r["height"] >= SPARSE_CAMERA_FROM
+            and not accelerate
+            and not optics.any_dielectric
+        ),
+        adaptive_requested=r["adaptive_supersampling"],
     )
     params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), params)
     data = {k: jnp.asarray(v) for k, v in data.items()}

@@ -185,8 +185,9 @@ RENDER = {
     "adaptive_supersampling": Field(
         "bool",
         True,
-        "supersample only pixels at geometric edges (nearest triangle changes, or a vertex);"
-        " others get one centre ray. Scenes without glass or cluster culling",
+        "supersample only pixels at geometric edges (the surface seen changes, or a vertex);"
+        " others get one centre ray. Images of 65,536 pixels and up, without glass or cluster"
+        " culling",
     ),
     "texel_density": Field(
         "float",
