@@ -17,8 +17,6 @@ outer reflection.
 
 from __future__ import annotations
 
-import functools
-
 import jax
 import jax.numpy as jnp
 
@@ -340,80 +338,123 @@ def camera_pass(structure, data, params, world: World, lightmap: Lightmap, folde
 # instead of 1.7 GB in one), while a 640 x 480 x 4 render stays one block (in
 # three blocks its camera pass measured 2x slower; bench_render.py).
 _CHUNKS_PER_BLOCK = 20
-# Rays per block of the sparse loops (`_sparse`): each block is skipped under
+# Rays per block of the sparse loop (`_sparse`): each block is skipped under
 # a `lax.cond` once the flagged pixels are used up. A block that runs costs
 # about 0.4 ms on top of its rays (its loops' iterations), so blocks are large.
 _SPARSE_BLOCK_RAYS = 16384
+# The pinhole pass traces its rays in tiles of at most this many rays (wide,
+# high), one loop iteration each, and culls triangles per tile
+# (`raycast.pinhole_hit`); the sparse loop, per run of about _CULL_RAYS
+# consecutive rays. Runs of a few thousand rays keep a loop iteration's
+# arrays in cache: the room's camera pass measured 1.4x faster than in chunks of
+# 61,440 rays (experiments/bench_render.py).
+_TILE = (64, 32)
+_CULL_RAYS = 1024
+
+
+class _Tiles:
+    """A `w x h` grid of rays in tiles of `tw x th`: tiles row-major, rays
+    row-major within a tile. The grid is padded to whole tiles; a padding ray
+    repeats the nearest ray inside the grid (its result is dropped)."""
+
+    def __init__(self, w: int, h: int, tile=None):
+        tw, th = tile or _TILE
+        self.nx, self.ny = -(-w // tw), -(-h // th)
+        # As many tiles as tiles of at most `tile`, as even as that allows (a
+        # 36-row grid is two tiles of 18 rows, not 32 + 4 and 28 rows of padding).
+        self.w, self.h, self.tw, self.th = w, h, -(-w // self.nx), -(-h // self.ny)
+        self.per = self.tw * self.th  # rays per tile
+        self.count = self.nx * self.ny  # tiles
+        self.n = self.count * self.per
+
+    def col_row(self, r):
+        """Grid column and row of ray `r` (tile order), clamped into the grid."""
+        tile, i = r // self.per, r % self.per
+        col = (tile % self.nx) * self.tw + i % self.tw
+        row = (tile // self.nx) * self.th + i // self.tw
+        return jnp.minimum(col, self.w - 1), jnp.minimum(row, self.h - 1)
+
+    def ray_at(self, col, row):
+        """The ray (tile order) at grid column `col` and row `row` (inside the grid)."""
+        tile = (row // self.th) * self.nx + col // self.tw
+        return tile * self.per + (row % self.th) * self.tw + col % self.tw
+
+    def to_grid(self, a):
+        """(n, ...) in tile order -> (h, w, ...)."""
+        rest = a.shape[1:]
+        a = a.reshape((self.ny, self.nx, self.th, self.tw) + rest)
+        a = jnp.swapaxes(a, 1, 2).reshape((self.ny * self.th, self.nx * self.tw) + rest)
+        return a[: self.h, : self.w]
+
+    def from_grid(self, a, fill):
+        """(h, w) -> (n,) in tile order, padding rays `fill`."""
+        a = jnp.pad(
+            a,
+            ((0, self.ny * self.th - self.h), (0, self.nx * self.tw - self.w)),
+            constant_values=fill,
+        )
+        return jnp.swapaxes(a.reshape(self.ny, self.th, self.nx, self.tw), 1, 2).reshape(-1)
 
 
 def _pinhole_pass(structure, data, params, world, lightmap, folded):
     """(H, W, 3) linear sRGB, for scenes without glass whose nearest hits are
     brute force.
 
+    **Tiles.** Rays go in tiles of `_TILE` rays (`_Tiles`): the nearest-hit
+    search tests only the triangles that can meet some ray of a tile, and
+    specular is evaluated only in tiles that show a material with a specular
+    term (`structure.specular_split`; where every material has one, everywhere).
+
     **Supersampling.** Without `structure.adaptive_supersampling`, every pixel
     is the box-filtered mean of its `ss x ss` sub-pixel rays, as in the general
     path. With it, each pixel first gets one ray through its centre; then the
     pixels at a geometric edge (`edge_pixels`: the surface seen changes between
     neighbouring pixels, or a vertex projects into the pixel) get all `ss x ss`
-    rays instead, the same rays the full grid gives them.
+    rays instead, the same rays the full grid gives them, in a loop over just
+    those pixels (`_sparse`; decided at load time, `scene.SPARSE_CAMERA_FROM`:
+    not for small images, where compiling the loop costs more than it saves).
 
-    **Specular.** With `structure.specular_split` (some material has no
-    specular term), the first rays are shaded without it (lit texture only),
-    and Phong's specular term is added in a second loop over just the rays
-    whose triangle has one.
-
-    Both are decided at load time (`scene.SPARSE_CAMERA_FROM`: not for small
-    images, where compiling the loops costs more than they save).
-
-    Which rays go through the second loops depends on the geometry and the
+    Which tiles and pixels get the extra work depends on the geometry and the
     camera only, never on material or light values, so a fit of those sees one
-    smooth function. Those loops run in blocks, each under a `lax.cond` that
-    skips it once the flagged rays are used up (`_sparse`).
+    smooth function.
     """
     cam = params["camera"]
     ss = structure.supersampling
     height, width = structure.height, structure.width
     dtype = world.tri.dtype
     adaptive = structure.adaptive_supersampling
-    split = structure.specular_split
 
-    def shader(terms):
-        return _pinhole_shader(structure, data, params, world, lightmap, folded, terms)
+    def shader(cull):
+        return _pinhole_shader(structure, data, params, world, lightmap, folded, cull)
 
     grid = 1 if adaptive else ss  # rays per pixel along each axis in the first loop
-    w = width * grid
-    n = height * grid * w
-    xy = functools.partial(_grid_xy, w=w, ss=grid, dtype=dtype)
-    rgb, hit = _run_blocks(shader("diffuse" if split else "all"), n, structure.chunk, xy)
-    index = hit.index  # -1 for none
-    loops = []  # (terms, flag, positions, rays per entry, known hits, how to scatter)
+    tiles = _Tiles(width * grid, height * grid)
+
+    def xy(ray):
+        col, row = tiles.col_row(ray)
+        return (col.astype(dtype) + 0.5) / grid, (row.astype(dtype) + 0.5) / grid
+
+    rgb, hit = _run_blocks(shader(tiles.per), tiles, structure.chunk, xy)
     if adaptive:
+        # edge_pixels in tile order; written by one scatter, so that the prefix
+        # sum of _compact reads it instead of recomputing it in its levels.
+        index = tiles.to_grid(hit.index)  # (H, W), -1 for none
         surface = jnp.where(index >= 0, data["surface"][jnp.maximum(index, 0)], -1)
-        edge = edge_pixels(surface.reshape(height, width), world.tri, cam).reshape(-1)
+        col, row, inside = _vertex_pixels(world.tri, cam, width, height)
+        at = jnp.where(inside, tiles.ray_at(col, row), tiles.n)
+        edge = tiles.from_grid(_surface_changes(surface), False).at[at].set(True, mode="drop")
         sub = jnp.arange(ss * ss, dtype=jnp.int32)
         sub_x = ((sub % ss).astype(dtype) + 0.5) / ss  # offsets from the pixel's corner
         sub_y = ((sub // ss).astype(dtype) + 0.5) / ss
 
         def subpixels(p):
-            col, row = (p % width).astype(dtype), (p // width).astype(dtype)
-            return col[:, None] + sub_x, row[:, None] + sub_y
+            col, row = tiles.col_row(p)
+            return col.astype(dtype)[:, None] + sub_x, row.astype(dtype)[:, None] + sub_y
 
-        loops.append(("all", edge, subpixels, ss * ss, None, "set"))
-    if split:
-        spec_tri = jnp.asarray(structure.material_has_specular)[data["tri_material"]]
-        flag = (index >= 0) & spec_tri[jnp.maximum(index, 0)]
-        if adaptive:
-            flag = flag & ~edge  # those are shaded in full
-
-        def centre(r):
-            x, y = xy(r)
-            return x[:, None], y[:, None]
-
-        loops.append(("specular", flag, centre, 1, hit, "add"))  # the first loop's rays
-    for terms, flag, positions, rays, given, how in loops:
-        values, where = _sparse(shader(terms), flag, positions, rays, dtype, given)
-        rgb = getattr(rgb.at[where], how)(values, mode="drop")
-    return rgb.reshape(height, grid, width, grid, 3).mean(axis=(1, 3))
+        values, where = _sparse(shader(_CULL_RAYS), edge, subpixels, ss * ss, dtype)
+        rgb = rgb.at[where].set(values, mode="drop")
+    image = tiles.to_grid(rgb)  # (H grid, W grid, 3)
+    return image.reshape(height, grid, width, grid, 3).mean(axis=(1, 3))
 
 
 def _compact(flag, size: int):
@@ -430,14 +471,13 @@ def _compact(flag, size: int):
     return out.at[slot].set(jnp.arange(n, dtype=jnp.int32), mode="drop")
 
 
-def _sparse(shade_block, flag, positions, rays: int, dtype, given=None):
+def _sparse(shade_block, flag, positions, rays: int, dtype):
     """Shade the flagged entries of `flag` (n,): `rays` rays each, averaged.
 
     The flagged indices are packed to the front (`_compact`) and shaded in
     blocks of `_SPARSE_BLOCK_RAYS // rays` entries, each block under a
     `lax.cond` that skips it once they are used up. `positions(p)` gives the
-    (entries, rays) pixel positions of the rays of entries `p`; `given`, an
-    optional (n,) `raycast.Hit` (with `rays` 1): their nearest hits, known.
+    (entries, rays) pixel positions of the rays of entries `p`.
 
     **Returns:** `(values, where)`: (B * per, 3) linear sRGB and the entries
     they belong to (`n`, out of range, for padding: scatter them with
@@ -454,12 +494,8 @@ def _sparse(shade_block, flag, positions, rays: int, dtype, given=None):
         b, p = args
 
         def run(p):
-            p = jnp.minimum(p, n - 1)
-            px, py = positions(p)
-            known = None
-            if given is not None:
-                known = jax.tree_util.tree_map(lambda a: a[p].reshape(chunks, -1), given)
-            rgb, _ = shade_block((px.reshape(chunks, -1), py.reshape(chunks, -1)), known)
+            px, py = positions(jnp.minimum(p, n - 1))
+            rgb, _ = shade_block((px.reshape(chunks, -1), py.reshape(chunks, -1)))
             return tuple(c.reshape(per, rays).mean(axis=1) for c in rgb)
 
         def skip(p):
@@ -486,12 +522,26 @@ def edge_pixels(index, tri, cam):
     missed, as by any renderer that refines from one ray per pixel.
     """
     h, w = index.shape
+    col, row, inside = _vertex_pixels(tri, cam, w, h)
+    flat = jnp.where(inside, row * w + col, h * w)
+    return _surface_changes(index).reshape(-1).at[flat].set(True, mode="drop").reshape(h, w)
+
+
+def _surface_changes(index):
+    """(H, W) bool: the surface in `index` differs from one of the 8 neighbours'."""
+    h, w = index.shape
     padded = jnp.pad(index, 1, mode="edge")
     flag = jnp.zeros((h, w), bool)
     for dy in (0, 1, 2):
         for dx in (0, 1, 2):
             if (dy, dx) != (1, 1):
                 flag = flag | (padded[dy : dy + h, dx : dx + w] != index)
+    return flag
+
+
+def _vertex_pixels(tri, cam, w: int, h: int):
+    """The pixel (column, row) of each vertex of `tri`, and whether it is in
+    front of the camera and inside the `w x h` image."""
     vertices = jax.lax.stop_gradient(tri.reshape(-1, 3))
     cam = jax.lax.stop_gradient(cam)
     forward, _, _ = camera_basis(cam)
@@ -499,32 +549,28 @@ def edge_pixels(index, tri, cam):
     front = (vertices - cam["position"]) @ forward > 0
     col = jnp.floor(pix[:, 0]).astype(jnp.int32)
     row = jnp.floor(pix[:, 1]).astype(jnp.int32)
-    inside = front & (col >= 0) & (col < w) & (row >= 0) & (row < h)
-    flat = jnp.where(inside, row * w + col, h * w)
-    return flag | jnp.zeros((h * w,), bool).at[flat].set(True, mode="drop").reshape(h, w)
+    return col, row, front & (col >= 0) & (col < w) & (row >= 0) & (row < h)
 
 
-def _grid_xy(ray, *, w: int, ss: int, dtype):
-    """Pixel coordinates of ray `ray` of a row-major grid `w` rays wide, `ss` per pixel."""
-    return ((ray % w).astype(dtype) + 0.5) / ss, ((ray // w).astype(dtype) + 0.5) / ss
+def _run_blocks(shade_block, tiles: _Tiles, chunk: int, pixel_xy):
+    """Run `shade_block` over the `tiles.n` rays of `tiles`, ray `r` through
+    pixel position `pixel_xy(r)`.
 
-
-def _run_blocks(shade_block, n: int, chunk: int, pixel_xy):
-    """Run `shade_block` over `n` rays, ray `r` through pixel position `pixel_xy(r)`.
-
-    Rays go in `n_blocks` blocks of `k` equal chunks (the last padded with
-    copies of the last ray). Within a block every loop takes and gives (k, size)
-    arrays, so nothing is copied between them; blocks bound the memory those
-    arrays take.
+    Rays go in `n_blocks` blocks of `k` equal chunks of whole tiles (the last
+    padded with copies of the last tile). Within a block every loop takes and
+    gives (k, size) arrays, so nothing is copied between them; blocks bound the
+    memory those arrays take.
 
     **Returns:** `(rgb, hit)`: (n, 3) linear sRGB and the (n,) `raycast.Hit`.
     """
+    n, t = tiles.n, tiles.count
     n_chunks = max(2, -(-n // chunk))
     n_blocks = -(-n_chunks // _CHUNKS_PER_BLOCK)
     k = max(2, -(-n_chunks // n_blocks))
-    size = -(-n // (n_blocks * k))
-    ray = jnp.minimum(jnp.arange(n_blocks * k * size, dtype=jnp.int32), n - 1)
-    ray = ray.reshape(n_blocks, k, size)
+    per_chunk = -(-t // (n_blocks * k))  # tiles
+    tile = jnp.minimum(jnp.arange(n_blocks * k * per_chunk, dtype=jnp.int32), t - 1)
+    ray = tile[:, None] * tiles.per + jnp.arange(tiles.per, dtype=jnp.int32)
+    ray = ray.reshape(n_blocks, k, per_chunk * tiles.per)
     if n_blocks == 1:
         rgb, hit = shade_block(pixel_xy(ray[0]))
     else:
@@ -533,26 +579,28 @@ def _run_blocks(shade_block, n: int, chunk: int, pixel_xy):
     return rgb, jax.tree_util.tree_map(lambda a: a.reshape(-1)[:n], hit)
 
 
-def _pinhole_shader(structure, data, params, world, lightmap, folded, terms: str = "all"):
+def _divisor_at_most(size: int, target: int) -> int:
+    return max(d for d in range(1, min(size, target) + 1) if size % d == 0)
+
+
+def _pinhole_shader(structure, data, params, world, lightmap, folded, cull: int):
     """The pinhole pass's shading of one block of camera rays.
 
-    `terms`: "all" (lit texture plus specular), "diffuse" (the lit texture
-    only) or "specular" (Phong's specular term only).
+    Returns `shade_block((px, py))`: from (k, size) continuous pixel positions
+    (pixel centres at +0.5), `(rgb, hit)`: a tuple of 3 (k, size) linear sRGB
+    channels and the (k, size) `raycast.Hit`.
 
-    Returns `shade_block((px, py), given=None)`: from (k, size) continuous pixel
-    positions (pixel centres at +0.5), `(rgb, hit)`: a tuple of 3 (k, size)
-    linear sRGB channels and the (k, size) `raycast.Hit`. `given`, a `Hit` of
-    (k, size) arrays: the rays' nearest hits, found before (not searched again).
-
-    Primary visibility is `raycast.pinhole_hit` (edge functions, no division).
-    Each block runs four loops over its (at least two) chunks: nearest hit and
-    texel corners; every gather (texels, per-triangle normal and material); each
-    light's specular factor; the sum, in linear sRGB. Each loop's results are
-    written out (XLA never fuses across a loop), which keeps it from fusing
-    gathers into the arithmetic: a fused loop with a gather in it does not
-    vectorise, and is repeated for each output channel. Everything is on
-    per-component (R,) arrays. The result is the same function of the
-    parameters as `shade`'s.
+    The block goes in runs of `cull` consecutive rays (about: a divisor of
+    `size`), one loop iteration each, small enough that a run's arrays stay in
+    cache. Per run: the nearest hit (`raycast.pinhole_hit`: edge functions, no
+    division; it tests only the triangles that can meet a ray of the run) and
+    the texel corners; the lit texture's gathers; Phong's specular term (with
+    `structure.specular_split`, under a `lax.cond` that skips a run none of
+    whose rays sees a material with a specular term); the sum, in linear sRGB.
+    Optimisation barriers keep XLA from fusing the stages: a fused loop with a
+    gather in it does not vectorise, and is repeated for each output channel.
+    Everything is on per-component (R,) arrays. The result is the same function
+    of the parameters as `shade`'s.
     """
     cam = params["camera"]
     forward, right, up = basis = camera_basis(cam)
@@ -564,21 +612,22 @@ def _pinhole_shader(structure, data, params, world, lightmap, folded, terms: str
         inv = jax.lax.rsqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
         return [c * inv for c in d]
 
-    def corners(hit):
-        idx = jnp.where(hit.valid, hit.index, 0)
-        row0, rs, fu, fv = geometry.texel_corners(layout, idx, hit.u, hit.v)
-        return hit, row0, rs, fu, fv
-
     def visible(args):
         x, y = args
         d = jnp.stack(direction(x, y), axis=-1)
-        return corners(raycast.pinhole_hit(eye, basis, x, y, d, world.tri, structure.ray_eps))
+        hit = raycast.pinhole_hit(eye, basis, x, y, d, world.tri, structure.ray_eps)
+        idx = jnp.where(hit.valid, hit.index, 0)
+        row0, rs, fu, fv = geometry.texel_corners(layout, idx, hit.u, hit.v)
+        valid = hit.valid
+        fu0, fv0 = jnp.where(valid, 1 - fu, 0), 1 - fv
+        corners = ((row0, fu0 * fv0), (row0 + 1, fu * fv0), (row0 + rs, fu0 * fv))
+        corners += ((row0 + rs + 1, jnp.where(valid, fu, 0) * fv),)
+        return hit, corners
 
     table = lightmap.table()  # (3 + L, X)
     m_t = data["tri_material"]
     n_lights = structure.light_count
-    specular = structure.any_specular and n_lights > 0 and terms != "diffuse"
-    lit = terms != "specular"
+    specular = structure.any_specular and n_lights > 0
     per_tri = {}
     if specular:
         per_tri["shininess"] = folded.shininess[m_t]
@@ -587,60 +636,73 @@ def _pinhole_shader(structure, data, params, world, lightmap, folded, terms: str
         if structure.any_smooth:
             per_tri["vertex_normals"] = world.vertex_normals.reshape(-1, 9).T  # (9, T)
             per_tri["smooth"] = world.smooth
-    channels = 3 + n_lights if specular else 3
+        has_specular = jnp.asarray(structure.material_has_specular)[m_t]
 
     m = data["xyz_to_rgb"]
     exposure = cam["exposure"]
 
-    def fetch(args):
-        hit, row0, rs, fu, fv = args
-        valid = hit.valid
-        idx = jnp.where(valid, hit.index, 0)
-        fu0, fv0 = jnp.where(valid, 1 - fu, 0), 1 - fv
-        corners = ((row0, fu0 * fv0), (row0 + 1, fu * fv0), (row0 + rs, fu0 * fv))
-        corners += ((row0 + rs + 1, jnp.where(valid, fu, 0) * fv),)
-        texels = [
-            sum(wt * table[c][i] for i, wt in corners) if lit or c >= 3 else None
-            for c in range(channels)
-        ]
-        if not specular:
-            return texels, {}
+    def texels(corners, channels):
+        return [sum(wt * table[c][i] for i, wt in corners) for c in channels]
+
+    def fetch(corners):
+        return texels(corners, range(3))
+
+    def spec_inputs(hit, corners):
+        idx = jnp.where(hit.valid, hit.index, 0)
         got = {
+            "vis": texels(corners, range(3, 3 + n_lights)),
             "shininess": per_tri["shininess"][idx],
             "colour": [col[idx] for col in per_tri["colour"]],
             "normal": _shading_normal(per_tri, idx, hit.u, hit.v),
         }
-        return texels, got
+        return jax.lax.optimization_barrier(got)  # gathers apart from the arithmetic
 
-    def light(args):
-        # One output per light: each is written once, not again for each channel.
-        got, vis, t, x, y = args
-        d = direction(x, y)
-        point = [eye[c] + t * d[c] for c in range(3)]
-        return _specular_factors(structure, params, got["normal"], d, point, got["shininess"], vis)
+    def spec(args):
+        hit, corners, x, y = args
+
+        def run(_):
+            got = spec_inputs(hit, corners)
+            d = direction(x, y)
+            point = [eye[c] + hit.t * d[c] for c in range(3)]
+            factors = _specular_factors(
+                structure, params, got["normal"], d, point, got["shininess"], got["vis"]
+            )
+            colour = got["colour"]
+            return [sum(f * colour[3 * li + c] for li, f in enumerate(factors)) for c in range(3)]
+
+        if not structure.specular_split:
+            return run(None)
+        shows = jnp.any(hit.valid & has_specular[jnp.where(hit.valid, hit.index, 0)])
+        return jax.lax.cond(shows, run, lambda _: [jnp.zeros_like(x) for _ in range(3)], None)
 
     def combine(args):
-        texels, colour, factors = args
-        xyz = texels[:3] if lit else [0, 0, 0]
-        for li, f in enumerate(factors):
-            xyz = [xyz[c] + f * colour[3 * li + c] for c in range(3)]
+        xyz, extra = args
+        if extra is not None:
+            xyz = [xyz[c] + extra[c] for c in range(3)]
         return tuple(
             (m[r, 0] * xyz[0] + m[r, 1] * xyz[1] + m[r, 2] * xyz[2]) * exposure for r in range(3)
         )
 
-    def shade_block(pixel_xy, given=None):
+    def shade_block(pixel_xy):
         x, y = _to_plane(*pixel_xy, structure.width, structure.height, cam)
-        if given is None:
-            hit, row0, rs, fu, fv = jax.lax.map(visible, (x, y))
-        else:  # these rays' nearest hits, already found
-            hit, row0, rs, fu, fv = jax.lax.map(corners, given)
-        texels, got = jax.lax.map(fetch, (hit, row0, rs, fu, fv))
-        if specular:
-            factors = jax.lax.map(light, (got, texels[3:], hit.t, x, y))
-            rgb = jax.lax.map(combine, (texels, got["colour"], factors))
-        else:
-            rgb = jax.lax.map(combine, (texels, [], []))
-        return rgb, hit
+        k, size = x.shape
+        runs = k * (size // _divisor_at_most(size, cull))
+
+        def fine(a):  # (k, size) -> (runs, size * k // runs), rows still consecutive rays
+            return a.reshape(runs, -1)
+
+        def coarse(a):
+            return a.reshape(k, size)
+
+        def one(args):  # a run of rays, stage by stage (barriers: no fusion across stages)
+            x, y = args
+            hit, corners = jax.lax.optimization_barrier(visible((x, y)))
+            xyz = jax.lax.optimization_barrier(fetch(corners))
+            extra = jax.lax.optimization_barrier(spec((hit, corners, x, y))) if specular else None
+            return combine((xyz, extra)), hit
+
+        rgb, hit = jax.lax.map(one, (fine(x), fine(y)))
+        return tuple(coarse(c) for c in rgb), jax.tree_util.tree_map(coarse, hit)
 
     return shade_block
 

@@ -77,10 +77,11 @@ class Structure:
     # Per material: "" (not fluorescent), "gaussian" (low rank) or "dense" (measured).
     material_fluorescence: tuple[str, ...] = ()
     grid_note: str = ""
-    # Whether the camera pass may use its sparse loops (camera._pinhole_pass),
-    # decided at load: no glass, no cluster culling, an image of at least
-    # SPARSE_CAMERA_FROM pixels. `adaptive_requested` is
-    # render.adaptive_supersampling.
+    # Whether the camera pass is the pinhole pass (camera._pinhole_pass: no
+    # glass, no cluster culling), and whether it may use its sparse loop too
+    # (an image of at least SPARSE_CAMERA_FROM pixels), decided at load.
+    # `adaptive_requested` is render.adaptive_supersampling.
+    pinhole_camera: bool = False
     sparse_camera: bool = False
     adaptive_requested: bool = False
 
@@ -95,9 +96,10 @@ class Structure:
 
     @property
     def specular_split(self) -> bool:
-        """The camera adds specular in a loop over just the pixels that have it."""
+        """The pinhole camera pass evaluates specular only in the tiles of rays
+        that see a material with a specular term."""
         has = self.material_has_specular
-        return self.sparse_camera and self.light_count > 0 and any(has) and not all(has)
+        return self.pinhole_camera and self.light_count > 0 and any(has) and not all(has)
 
     @property
     def any_specular(self) -> bool:
@@ -143,7 +145,7 @@ class Structure:
         if not self.specular_split:
             return "per pixel"
         names = [m for m, h in zip(self.material_names, self.material_has_specular) if h]
-        return f"per pixel, in a loop over the pixels of {', '.join(names)} only"
+        return f"per pixel, only in the tiles of rays that see {', '.join(names)}"
 
     def _camera_line(self) -> str:
         size, n = f"{self.width}x{self.height}", self.supersampling**2
@@ -586,6 +588,7 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
         beam_dark=tuple(beam_dark),
         glass_bounces=r["glass_bounces"],
     )
+    pinhole = bool(not accelerate and not optics.any_dielectric)  # camera._pinhole_pass
     structure = Structure(
         grid=grid,
         width=r["width"],
@@ -615,11 +618,8 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
             for mat in cfg["materials"].values()
         ),
         grid_note=grid_note,
-        sparse_camera=bool(
-            r["width"] * r["height"] >= SPARSE_CAMERA_FROM
-            and not accelerate
-            and not optics.any_dielectric
-        ),
+        pinhole_camera=pinhole,
+        sparse_camera=pinhole and r["width"] * r["height"] >= SPARSE_CAMERA_FROM,
         adaptive_requested=r["adaptive_supersampling"],
     )
     params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), params)

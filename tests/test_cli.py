@@ -179,14 +179,14 @@ def test_outputs_get_the_mode_a_plain_open_would_give(tmp_path):
 
 
 def test_info_says_how_the_camera_samples_pixels(tmp_path):
-    """`info` names adaptive supersampling and the specular loop where the room
-    uses them, and the full grid where adaptive supersampling is switched off or
+    """`info` names adaptive supersampling and specular only in some tiles where
+    the room uses them, and the full grid where adaptive supersampling is switched off or
     the image is below the sparse loops' size."""
     room = str(REPO / "configs" / "room.toml")
     r = run("info", room, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert "640x480, 1 ray/pixel, 4 at geometric edges (adaptive supersampling)" in r.stdout
-    assert "specular: per pixel, in a loop over the pixels of blue, yellow, white only" in r.stdout
+    assert "specular: per pixel, only in the tiles of rays that see blue, yellow, white" in r.stdout
     r = run("info", room, "--set", "render.adaptive_supersampling=false", cwd=tmp_path)
     assert "640x480, 4 rays/pixel" in r.stdout
     r = run("info", room, "--set", "render.width=64", "--set", "render.height=48", cwd=tmp_path)

@@ -420,14 +420,15 @@ def test_smooth_shading_approaches_the_analytic_sphere(tmp_path):
 
 
 def test_the_pinhole_camera_pass_equals_the_general_ray_caster(tmp_path, monkeypatch):
-    """The camera pass of a glass-free brute-force scene (edge functions, three
-    chunked loops, channel-major texels) renders what the general path renders:
-    Möller–Trumbore nearest hits and `shade`, with specular from a point and a
-    directional light on the ball (added in a second loop over just its pixels,
-    since the floor has none), smooth and flat normals, full supersampling and a
-    missed background (float64, rtol 1e-10). Its gradient with respect to the
-    camera and a light agrees too."""
-    from spectralgrad import camera
+    """The camera pass of a glass-free brute-force scene (edge functions, tiles
+    of rays culled per tile, channel-major texels) renders what the general path
+    renders: Möller–Trumbore nearest hits and `shade`, with specular from a point
+    and a directional light on the ball (evaluated only in the tiles that see
+    it, since the floor has none), smooth and flat normals, full supersampling
+    and a missed background (float64, rtol 1e-10). Its gradient with respect to
+    the camera and a light agrees too, in tiles of 8 x 6 rays, some of which see
+    the ball and some not."""
+    from spectralgrad import camera, raycast
 
     cfg = _ball_config(
         tmp_path,
@@ -463,6 +464,25 @@ def test_the_pinhole_camera_pass_equals_the_general_ray_caster(tmp_path, monkeyp
         mp.setattr(camera, "_CHUNKS_PER_BLOCK", 2)
         blocked = jax.jit(lambda p: render_mod.camera_only(st, data, p, lm))(scene.params)
     np.testing.assert_allclose(np.asarray(blocked), slow_img, rtol=1e-10, atol=1e-13)
+    # Small tiles: 36 of them over the 48 x 36 rays, the specular loop skipped
+    # in those that see no ball.
+    monkeypatch.setattr(camera, "_TILE", (8, 6))
+    tiles = camera._Tiles(48, 36)
+    col, row = tiles.col_row(jnp.arange(tiles.n))
+    x, y = camera._to_plane(
+        (col + 0.5) / 2, (row + 0.5) / 2, st.width, st.height, scene.params["camera"]
+    )
+    basis = camera.camera_basis(scene.params["camera"])
+    o, d = camera._rays(x, y, basis, scene.params["camera"]["position"])
+    tri = render_mod._prepare(st, data, scene.params)[0].tri
+    index = np.asarray(raycast.nearest_hit(o, d, tri, st.ray_eps).index).reshape(tiles.count, -1)
+    ball = np.asarray(data["tri_material"])[np.maximum(index, 0)] == st.material_names.index(
+        "shiny"
+    )
+    sees = (ball & (index >= 0)).any(axis=1)
+    assert tiles.count == 36 and 0 < sees.sum() < 30, sees.sum()
+    fast = jax.jit(lambda p: render_mod.camera_only(st, data, p, lm))
+    np.testing.assert_allclose(np.asarray(fast(scene.params)), slow_img, rtol=1e-10, atol=1e-13)
     # Gradients of the camera pass (the specular term moves with the lights).
     g_fast = jax.jit(jax.grad(lambda p: jnp.sum(fast(p) ** 2)))(scene.params)
     g_slow = jax.jit(jax.grad(lambda p: jnp.sum(general(p) ** 2)))(scene.params)
