@@ -613,9 +613,9 @@ def _pinhole_shader(structure, data, params, world, lightmap, folded, cull: int)
         return [c * inv for c in d]
 
     def visible(args):
-        x, y = args
+        x, y, candidates = args
         d = jnp.stack(direction(x, y), axis=-1)
-        hit = raycast.pinhole_hit(eye, basis, x, y, d, world.tri, structure.ray_eps)
+        hit = raycast.pinhole_hit(eye, basis, x, y, d, world.tri, structure.ray_eps, candidates)
         idx = jnp.where(hit.valid, hit.index, 0)
         row0, rs, fu, fv = geometry.texel_corners(layout, idx, hit.u, hit.v)
         valid = hit.valid
@@ -694,14 +694,19 @@ def _pinhole_shader(structure, data, params, world, lightmap, folded, cull: int)
         def coarse(a):
             return a.reshape(k, size)
 
+        x, y = fine(x), fine(y)
+        box = (jnp.min(x, axis=1), jnp.max(x, axis=1), jnp.min(y, axis=1), jnp.max(y, axis=1))
+        tests = raycast.pinhole_candidates(eye, basis, world.tri, *box)  # all runs at once
+
         def one(args):  # a run of rays, stage by stage (barriers: no fusion across stages)
-            x, y = args
-            hit, corners = jax.lax.optimization_barrier(visible((x, y)))
+            x, y, order, count = args
+            candidates = tests._replace(order=order, count=count)
+            hit, corners = jax.lax.optimization_barrier(visible((x, y, candidates)))
             xyz = jax.lax.optimization_barrier(fetch(corners))
             extra = jax.lax.optimization_barrier(spec((hit, corners, x, y))) if specular else None
             return combine((xyz, extra)), hit
 
-        rgb, hit = jax.lax.map(one, (fine(x), fine(y)))
+        rgb, hit = jax.lax.map(one, (x, y, tests.order, tests.count))
         return tuple(coarse(c) for c in rgb), jax.tree_util.tree_map(coarse, hit)
 
     return shade_block

@@ -290,29 +290,15 @@ def _pinhole_constants(eye, basis, tri, tol):
     return k @ jnp.stack(basis, axis=1)  # dot with (F, R, U): (T, 4, 3)
 
 
-def _pinhole_impl(eye, directions, tri, x, y, basis, tmin):
+def _pinhole_impl(eye, directions, tri, x, y, basis, tmin, candidates):
     """Nearest hit of rays from one eye through image-plane points: the forward pass."""
     eye, directions, tri, x, y, basis = jax.lax.stop_gradient((eye, directions, tri, x, y, basis))
     dtype = x.dtype
     tol = 16 * jnp.finfo(dtype).eps
-    k = _pinhole_constants(eye, basis, tri, tol)
     f, r, up = basis
     length = jnp.sqrt(sum((f[c] + x * r[c] + y * up[c]) ** 2 for c in range(3)))
     wmax = length / tmin if tmin > 0 else jnp.full_like(x, jnp.inf)  # t > tmin  <=>  w < wmax
-
-    # Triangles that can meet no ray of this batch are skipped: an edge function
-    # (or w) is affine, so its largest value over the batch's bounding box of
-    # (x, y) is at a corner; if that is negative for any row, no ray hits. The
-    # others are tested in their own order, so ties go the same way.
-    lo_x, hi_x, lo_y, hi_y = jnp.min(x), jnp.max(x), jnp.min(y), jnp.max(y)
-    top = (
-        k[..., 0]
-        + jnp.maximum(k[..., 1] * lo_x, k[..., 1] * hi_x)
-        + jnp.maximum(k[..., 2] * lo_y, k[..., 2] * hi_y)
-    )  # (T, 4)
-    keep = jnp.all(top[:, :3] >= 0, axis=1) & (top[:, 3] > 0)
-    order = jnp.argsort(~keep, stable=True).astype(jnp.int32)  # kept first, in order
-    count = jnp.sum(keep)
+    order, count, k = candidates  # the triangles to test, in their own order (ties)
 
     def step(state):
         j, best_w, best_i = state
@@ -342,8 +328,8 @@ def _pinhole_impl(eye, directions, tri, x, y, basis, tmin):
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(6,))
-def _pinhole(eye, directions, tri, x, y, basis, tmin):
-    return _pinhole_impl(eye, directions, tri, x, y, basis, tmin)
+def _pinhole(eye, directions, tri, x, y, basis, tmin, candidates):
+    return _pinhole_impl(eye, directions, tri, x, y, basis, tmin, candidates)
 
 
 @_pinhole.defjvp
@@ -352,7 +338,8 @@ def _pinhole_jvp(tmin, primals, tangents):
     # chosen triangle's Möller–Trumbore intersection along the given directions.
     eye, directions, tri = primals[:3]
     d_eye, d_directions, d_tri = tangents[:3]
-    index, t, u, v = _pinhole_impl(*primals, tmin)
+    x, y, basis, candidates = primals[3:]
+    index, t, u, v = _pinhole_impl(eye, directions, tri, x, y, basis, tmin, candidates)
     origin = jnp.broadcast_to(eye, directions.shape)
     d_origin = jnp.broadcast_to(d_eye, directions.shape)
     dt, du, dv = _chosen_tangents(index, (origin, directions, tri), (d_origin, d_directions, d_tri))
@@ -360,15 +347,17 @@ def _pinhole_jvp(tmin, primals, tangents):
     return (index, t, u, v), (d_index, dt, du, dv)
 
 
-def pinhole_hit(eye, basis, x, y, directions, tri, tmin: float) -> Hit:
+def pinhole_hit(eye, basis, x, y, directions, tri, tmin: float, candidates=None) -> Hit:
     """The nearest triangle hit by rays that all start at `eye` (a pinhole camera).
 
     Rasterisation's test instead of Möller–Trumbore's: per triangle, three edge
     functions and the inverse depth are affine in the image-plane coordinates,
     so a ray-triangle test is 8 multiply-adds and no division (about 4x faster
     than `nearest_hit`'s scan on the room at 640 x 480). The barycentrics come
-    from the same edge functions. Derivatives are those of `nearest_hit`: the
-    chosen triangle's Möller–Trumbore intersection along `directions`.
+    from the same edge functions. Only the triangles that can meet some ray of
+    the batch are tested (`pinhole_candidates`), in their own order, so ties go
+    as without the culling. Derivatives are those of `nearest_hit`: the chosen
+    triangle's Möller–Trumbore intersection along `directions`.
 
     **Arguments:**
 
@@ -379,14 +368,56 @@ def pinhole_hit(eye, basis, x, y, directions, tri, tmin: float) -> Hit:
     - `directions`: (R, 3) those directions normalised (what `t` is measured in,
       and what gradients flow through).
     - `tri`: (T, 3, 3) triangle vertices; `tmin`: hits closer than this are ignored.
+    - `candidates`: optional `Candidates` of this batch (`pinhole_candidates`
+      computes them for many batches at once); by default they are computed
+      here from the batch's bounding box.
 
     **Returns:**
 
     A `Hit`, like `nearest_hit`'s.
     """
     sg = jax.lax.stop_gradient
-    index, t, u, v = _pinhole(eye, directions, tri, sg(x), sg(y), sg(tuple(basis)), float(tmin))
+    if candidates is None:
+        box = (jnp.min(x), jnp.max(x), jnp.min(y), jnp.max(y))
+        batches = pinhole_candidates(eye, basis, tri, *(b[None] for b in box))
+        candidates = batches._replace(order=batches.order[0], count=batches.count[0])
+    x, y, basis, candidates = sg((x, y, tuple(basis), candidates))
+    index, t, u, v = _pinhole(eye, directions, tri, x, y, basis, float(tmin), candidates)
     return Hit(index=index, t=t, u=u, v=v)
+
+
+class Candidates(NamedTuple):
+    """The triangles a batch of pinhole rays tests (`pinhole_candidates`)."""
+
+    order: jax.Array  # (..., T) int32: the candidates first, in their own order
+    count: jax.Array  # (...) int32: how many candidates
+    edges: jax.Array  # (T, 4, 3): the edge functions (`_pinhole_constants`)
+
+
+def pinhole_candidates(eye, basis, tri, lo_x, hi_x, lo_y, hi_y) -> Candidates:
+    """Per batch of pinhole rays, the triangles that can meet one of its rays.
+
+    **Arguments:** the eye, basis and triangles of `pinhole_hit`; `lo_x`,
+    `hi_x`, `lo_y`, `hi_y`: (B,) each batch's bounding box of image-plane
+    coordinates.
+
+    An edge function (or the inverse depth) is affine in `(x, y)`, so its
+    largest value over a box is at one of the corners: if that is negative for
+    one of a triangle's rows, no ray in the box meets it.
+
+    **Returns:** `Candidates` with (B, T) `order` and (B,) `count`.
+    """
+    eye, basis, tri = jax.lax.stop_gradient((eye, tuple(basis), tri))
+    tol = 16 * jnp.finfo(tri.dtype).eps
+    k = _pinhole_constants(eye, basis, tri, tol)  # (T, 4, 3)
+
+    def top(lo, hi, coef):  # (B, T, 4): the largest of coef * [lo, hi]
+        return jnp.maximum(coef * lo[:, None, None], coef * hi[:, None, None])
+
+    best = k[None, :, :, 0] + top(lo_x, hi_x, k[..., 1]) + top(lo_y, hi_y, k[..., 2])
+    keep = jnp.all(best[..., :3] >= 0, axis=-1) & (best[..., 3] > 0)  # (B, T)
+    order = jnp.argsort(~keep, axis=1, stable=True).astype(jnp.int32)
+    return Candidates(order, jnp.sum(keep, axis=1).astype(jnp.int32), k)
 
 
 def occluded(origin, direction, tmax, tri, tmin, skip=None, clusters=None) -> jax.Array:
