@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from . import dielectric, geometry, raycast
 from .lightmap import Lightmap
@@ -396,6 +397,15 @@ class _Tiles:
         return jnp.swapaxes(a.reshape(self.ny, self.th, self.nx, self.tw), 1, 2).reshape(-1)
 
 
+def _z_order(nx: int, ny: int) -> np.ndarray:
+    """The tiles of an `nx x ny` grid (row-major numbers) in Z (Morton) order."""
+    tx, ty = np.meshgrid(np.arange(nx), np.arange(ny))
+    code = np.zeros(tx.shape, np.int64)
+    for bit in range(max(nx, ny).bit_length()):
+        code |= ((tx >> bit) & 1) << (2 * bit) | ((ty >> bit) & 1) << (2 * bit + 1)
+    return np.argsort(code.reshape(-1), kind="stable").astype(np.int32)
+
+
 def _pinhole_pass(structure, data, params, world, lightmap, folded):
     """(H, W, 3) linear sRGB, for scenes without glass whose nearest hits are
     brute force.
@@ -440,18 +450,31 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded):
         # sum of _compact reads it instead of recomputing it in its levels.
         index = tiles.to_grid(hit.index)  # (H, W), -1 for none
         surface = jnp.where(index >= 0, data["surface"][jnp.maximum(index, 0)], -1)
+        # Packed in Z order of the tiles, so that a run of consecutive edge
+        # pixels covers a compact patch of tiles (fewer triangles to test).
+        per, n = tiles.per, tiles.n
+        z = _z_order(tiles.nx, tiles.ny)  # slot -> tile
+        z_of = jnp.asarray(np.argsort(z).astype(np.int32))  # tile -> slot
+        z = jnp.asarray(z)
+
+        def ray_of(p):  # slot-order entry -> tile-order ray
+            return z[p // per] * per + p % per
+
+        changes = tiles.from_grid(_surface_changes(surface), False).reshape(-1, per)[z]
         col, row, inside = _vertex_pixels(world.tri, cam, width, height)
-        at = jnp.where(inside, tiles.ray_at(col, row), tiles.n)
-        edge = tiles.from_grid(_surface_changes(surface), False).at[at].set(True, mode="drop")
+        at = tiles.ray_at(col, row)
+        at = jnp.where(inside, z_of[at // per] * per + at % per, n)
+        edge = changes.reshape(-1).at[at].set(True, mode="drop")
         sub = jnp.arange(ss * ss, dtype=jnp.int32)
         sub_x = ((sub % ss).astype(dtype) + 0.5) / ss  # offsets from the pixel's corner
         sub_y = ((sub // ss).astype(dtype) + 0.5) / ss
 
         def subpixels(p):
-            col, row = tiles.col_row(p)
+            col, row = tiles.col_row(ray_of(p))
             return col.astype(dtype)[:, None] + sub_x, row.astype(dtype)[:, None] + sub_y
 
         values, where = _sparse(shader(_CULL_RAYS), edge, subpixels, ss * ss, dtype)
+        where = jnp.where(where < n, ray_of(jnp.minimum(where, n - 1)), n)
         rgb = rgb.at[where].set(values, mode="drop")
     image = tiles.to_grid(rgb)  # (H grid, W grid, 3)
     return image.reshape(height, grid, width, grid, 3).mean(axis=(1, 3))

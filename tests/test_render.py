@@ -545,12 +545,13 @@ def test_adaptive_supersampling_refines_exactly_the_edge_pixels(tmp_path, monkey
     rtol 1e-10). Which pixels are refined depends on the geometry only, so the
     gradient with respect to lights, materials and the field of view matches
     float64 central differences. Small blocks make several of them run and the
-    rest be skipped."""
+    rest be skipped; small tiles (12 of them) make the edge pixels go in Z order
+    of the tiles."""
     from spectralgrad import camera, raycast
     from spectralgrad import scene as scene_mod
 
     monkeypatch.setattr(scene_mod, "SPARSE_CAMERA_FROM", 0)  # the sparse loops at this size too
-    grey = {"diffuse": 0.5}  # no specular: the specular term goes through its own loop
+    grey = {"diffuse": 0.5}  # no specular: specular only in the tiles that see the ball
     adaptive = _edge_scene(tmp_path, **{"materials.grey": grey})
     full = _edge_scene(tmp_path, **{"materials.grey": grey, "render.adaptive_supersampling": False})
     one = _edge_scene(tmp_path, **{"materials.grey": grey, "render.supersampling": 1})
@@ -578,6 +579,8 @@ def test_adaptive_supersampling_refines_exactly_the_edge_pixels(tmp_path, monkey
 
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(camera, "_SPARSE_BLOCK_RAYS", 90)  # 10 pixels at 3 x 3, 90 at 1
+        mp.setattr(camera, "_TILE", (8, 4))  # 3 x 4 tiles of 7 x 4 rays
+        assert camera._Tiles(st.width, st.height).count == 12
         f_adaptive = image(adaptive)
         got = np.asarray(f_adaptive(params))
         w = jnp.asarray(np.random.default_rng(0).uniform(0.5, 1.5, got.shape))
@@ -604,6 +607,7 @@ def test_adaptive_supersampling_refines_exactly_the_edge_pixels(tmp_path, monkey
         def loss(x):
             with pytest.MonkeyPatch.context() as mp:
                 mp.setattr(camera, "_SPARSE_BLOCK_RAYS", 90)
+                mp.setattr(camera, "_TILE", (8, 4))
                 return float(jnp.sum(w * f_adaptive(unravel(x)) ** 2))
 
         fd = (loss(flat + h * v) - loss(flat - h * v)) / (2 * h)
@@ -639,3 +643,14 @@ def test_edge_pixels_flags_both_sides_of_a_change_and_pixels_holding_a_vertex():
     assert flag.sum() == 1
     col, row = np.floor(np.asarray(camera.project(tiny[0, :1], 8, 6, cam))[0]).astype(int)
     assert flag[row, col] and (col, row) == (int((0.55 + 1) * 4), int((1 - 0.2) * 3))
+
+
+def test_z_order_visits_tiles_in_morton_order():
+    """The edge loop's tile order: Morton's on a 4 x 4 grid (row-major tile
+    numbers), and a permutation of the tiles on grids of any shape."""
+    from spectralgrad import camera
+
+    want = [0, 1, 4, 5, 2, 3, 6, 7, 8, 9, 12, 13, 10, 11, 14, 15]
+    assert camera._z_order(4, 4).tolist() == want
+    for nx, ny in ((10, 15), (3, 2), (1, 7), (30, 34)):
+        assert sorted(camera._z_order(nx, ny).tolist()) == list(range(nx * ny))
