@@ -647,21 +647,21 @@ def _pinhole_shader(structure, data, params, world, lightmap, folded, cull: int)
         corners += ((row0 + rs + 1, jnp.where(valid, fu, 0) * fv),)
         return hit, corners
 
-    table = lightmap.table()  # (3 + L, X)
+    table = lightmap.table(data["xyz_to_rgb"])  # (3 + L, X): linear sRGB, visibility
     m_t = data["tri_material"]
     n_lights = structure.light_count
     specular = structure.any_specular and n_lights > 0
     per_tri = {}
     if specular:
         per_tri["shininess"] = folded.shininess[m_t]
-        per_tri["colour"] = folded.specular[m_t].reshape(-1, 3 * n_lights).T  # (3L, T)
+        colour = jnp.einsum("rc,mlc->mlr", data["xyz_to_rgb"], folded.specular)  # linear sRGB
+        per_tri["colour"] = colour[m_t].reshape(-1, 3 * n_lights).T  # (3L, T)
         per_tri["normal"] = world.normal.T  # (3, T)
         if structure.any_smooth:
             per_tri["vertex_normals"] = world.vertex_normals.reshape(-1, 9).T  # (9, T)
             per_tri["smooth"] = world.smooth
         has_specular = jnp.asarray(structure.material_has_specular)[m_t]
 
-    m = data["xyz_to_rgb"]
     exposure = cam["exposure"]
 
     def texels(corners, channels):
@@ -699,12 +699,10 @@ def _pinhole_shader(structure, data, params, world, lightmap, folded, cull: int)
         return jax.lax.cond(shows, run, lambda _: [jnp.zeros_like(x) for _ in range(3)], None)
 
     def combine(args):
-        xyz, extra = args
+        rgb, extra = args
         if extra is not None:
-            xyz = [xyz[c] + extra[c] for c in range(3)]
-        return tuple(
-            (m[r, 0] * xyz[0] + m[r, 1] * xyz[1] + m[r, 2] * xyz[2]) * exposure for r in range(3)
-        )
+            rgb = [rgb[c] + extra[c] for c in range(3)]
+        return tuple(c * exposure for c in rgb)
 
     def shade_block(pixel_xy):
         x, y = _to_plane(*pixel_xy, structure.width, structure.height, cam)
@@ -725,9 +723,9 @@ def _pinhole_shader(structure, data, params, world, lightmap, folded, cull: int)
             x, y, order, count = args
             candidates = tests._replace(order=order, count=count)
             hit, corners = jax.lax.optimization_barrier(visible((x, y, candidates)))
-            xyz = jax.lax.optimization_barrier(fetch(corners))
+            rgb = jax.lax.optimization_barrier(fetch(corners))
             extra = jax.lax.optimization_barrier(spec((hit, corners, x, y))) if specular else None
-            return combine((xyz, extra)), hit
+            return combine((rgb, extra)), hit
 
         rgb, hit = jax.lax.map(one, (x, y, tests.order, tests.count))
         return tuple(coarse(c) for c in rgb), jax.tree_util.tree_map(coarse, hit)

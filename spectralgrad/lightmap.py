@@ -31,23 +31,29 @@ class Lightmap(NamedTuple):
     - `xyz`: (X, 3) the colour each texel reflects (ambient + diffuse, plus any
       splatted beam light).
     - `visibility`: (X, L) the fraction of each light that reaches the texel.
-    - `planar`: optional (3 + L, X) copy of both, channel-major (see `table`).
+    - `planar`: optional (3 + L, X) copy of both, channel-major, the colour in
+      linear sRGB (see `table`).
     """
 
     xyz: jax.Array
     visibility: jax.Array
     planar: jax.Array | None = None
 
-    def table(self) -> jax.Array:
-        """(3 + L, X): `xyz` and `visibility` per texel, one row per channel.
+    def table(self, xyz_to_rgb) -> jax.Array:
+        """(3 + L, X): each texel's colour in linear sRGB (`xyz_to_rgb @ xyz`)
+        and its `visibility`, one row per channel.
 
-        What the camera pass reads: a channel's texels are contiguous, so its
-        gathers and the arithmetic on them vectorise. `renderer` stores it with
-        the lit textures (`planar`), so camera-only renders do not transpose.
+        What the pinhole camera pass reads: a channel's texels are contiguous,
+        so its gathers and the arithmetic on them vectorise, and a pixel's
+        colour needs no 3 x 3 product (whose fusion with the gathers repeated
+        them for each output channel: 6 ms of the room's camera pass).
+        `renderer` stores it with the lit textures (`planar`), so camera-only
+        renders do not compute it.
         """
         if self.planar is not None:
             return self.planar
-        return jnp.concatenate([self.xyz.T, self.visibility.T], axis=0)
+        rgb = jnp.asarray(xyz_to_rgb, self.xyz.dtype) @ self.xyz.T
+        return jnp.concatenate([rgb, self.visibility.T], axis=0)
 
 
 def _safe_norm(v):

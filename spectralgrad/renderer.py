@@ -35,7 +35,7 @@ def _light(structure, data, params, world, folded) -> Lightmap:
     if structure.optics.beam_pass:  # static: scenes without beams do no beam work
         beams = beam_light(structure, data, params, world, folded)
         lightmap = lightmap._replace(xyz=lightmap.xyz + beams)
-    return lightmap._replace(planar=lightmap.table())
+    return lightmap._replace(planar=lightmap.table(data["xyz_to_rgb"]))
 
 
 def lightmap_pass(structure, data, params) -> Lightmap:
