@@ -43,9 +43,10 @@ __all__ = [
 ]
 
 
-# Images smaller than this (pixels) skip the camera's sparse loops: below it,
-# compiling them costs more than they save (a 128 x 128 fit compiles its
-# camera pass about twice as fast without them).
+# Images smaller than this (pixels) skip the camera's sparse loop (adaptive
+# supersampling): below it, compiling it costs more than it saves (a 128 x 128
+# fit compiled its camera pass about twice as fast without the fourth
+# session's two such loops).
 SPARSE_CAMERA_FROM = 256 * 256
 
 

@@ -181,7 +181,7 @@ def test_outputs_get_the_mode_a_plain_open_would_give(tmp_path):
 def test_info_says_how_the_camera_samples_pixels(tmp_path):
     """`info` names adaptive supersampling and specular only in some tiles where
     the room uses them, and the full grid where adaptive supersampling is switched off or
-    the image is below the sparse loops' size."""
+    the image is below the sparse loop's size."""
     room = str(REPO / "configs" / "room.toml")
     r = run("info", room, cwd=tmp_path)
     assert r.returncode == 0, r.stderr

@@ -434,9 +434,6 @@ def test_the_pinhole_camera_pass_equals_the_general_ray_caster(tmp_path, monkeyp
         tmp_path,
         **{"render.width": 24, "render.height": 18, "render.adaptive_supersampling": False},
     )
-    from spectralgrad import scene as scene_mod
-
-    monkeypatch.setattr(scene_mod, "SPARSE_CAMERA_FROM", 0)  # the sparse loops at this size too
     scene = sg.load_scene(cfg)
     st, data = scene.structure, scene.data
     assert data.get("clusters") is None and not st.optics.any_dielectric
@@ -464,7 +461,7 @@ def test_the_pinhole_camera_pass_equals_the_general_ray_caster(tmp_path, monkeyp
         mp.setattr(camera, "_CHUNKS_PER_BLOCK", 2)
         blocked = jax.jit(lambda p: render_mod.camera_only(st, data, p, lm))(scene.params)
     np.testing.assert_allclose(np.asarray(blocked), slow_img, rtol=1e-10, atol=1e-13)
-    # Small tiles: 36 of them over the 48 x 36 rays, the specular loop skipped
+    # Small tiles: 36 of them over the 48 x 36 rays, specular skipped
     # in those that see no ball.
     monkeypatch.setattr(camera, "_TILE", (8, 6))
     tiles = camera._Tiles(48, 36)
@@ -550,7 +547,7 @@ def test_adaptive_supersampling_refines_exactly_the_edge_pixels(tmp_path, monkey
     from spectralgrad import camera, raycast
     from spectralgrad import scene as scene_mod
 
-    monkeypatch.setattr(scene_mod, "SPARSE_CAMERA_FROM", 0)  # the sparse loops at this size too
+    monkeypatch.setattr(scene_mod, "SPARSE_CAMERA_FROM", 0)  # the sparse loop at this size too
     grey = {"diffuse": 0.5}  # no specular: specular only in the tiles that see the ball
     adaptive = _edge_scene(tmp_path, **{"materials.grey": grey})
     full = _edge_scene(tmp_path, **{"materials.grey": grey, "render.adaptive_supersampling": False})
