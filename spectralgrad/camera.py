@@ -345,10 +345,11 @@ _CHUNKS_PER_BLOCK = 20
 _SPARSE_BLOCK_RAYS = 16384
 # The pinhole pass traces its rays in tiles of at most this many rays (wide,
 # high), one loop iteration each, and culls triangles per tile
-# (`raycast.pinhole_hit`); the sparse loop, per run of about _CULL_RAYS
+# (`raycast.pinhole_candidates`); the sparse loop, per run of about _CULL_RAYS
 # consecutive rays. Runs of a few thousand rays keep a loop iteration's
-# arrays in cache: the room's camera pass measured 1.4x faster than in chunks of
-# 61,440 rays (experiments/bench_render.py).
+# arrays in cache: the room's nearest hits took 3.3 ms in tiles of 64 x 64
+# rays against 7.8 ms in 5 chunks of 61,440, and its camera pass 32.6 against 48.1 ms
+# (throwaway benchmarks alternating the two, fifth session).
 _TILE = (64, 32)
 _CULL_RAYS = 1024
 
@@ -603,6 +604,7 @@ def _run_blocks(shade_block, tiles: _Tiles, chunk: int, pixel_xy):
 
 
 def _divisor_at_most(size: int, target: int) -> int:
+    """The largest divisor of `size` that is at most `target` (at least 1)."""
     return max(d for d in range(1, min(size, target) + 1) if size % d == 0)
 
 
@@ -620,10 +622,13 @@ def _pinhole_shader(structure, data, params, world, lightmap, folded, cull: int)
     the texel corners; the lit texture's gathers; Phong's specular term (with
     `structure.specular_split`, under a `lax.cond` that skips a run none of
     whose rays sees a material with a specular term); the sum, in linear sRGB.
-    Optimisation barriers keep XLA from fusing the stages: a fused loop with a
-    gather in it does not vectorise, and is repeated for each output channel.
-    Everything is on per-component (R,) arrays. The result is the same function
-    of the parameters as `shade`'s.
+    Optimisation barriers between the stages measured 2 ms faster on the room
+    (24.5 against 26.6 ms), although XLA:CPU drops them before it fuses: a
+    fused loop with a gather in it does not vectorise, and is repeated for each
+    output channel, so the stages are written to need no cross-channel mixing
+    (`Lightmap.table` is already in linear sRGB). Everything is on
+    per-component (R,) arrays. The result is the same function of the
+    parameters as `shade`'s.
     """
     cam = params["camera"]
     forward, right, up = basis = camera_basis(cam)
@@ -719,7 +724,7 @@ def _pinhole_shader(structure, data, params, world, lightmap, folded, cull: int)
         box = (jnp.min(x, axis=1), jnp.max(x, axis=1), jnp.min(y, axis=1), jnp.max(y, axis=1))
         tests = raycast.pinhole_candidates(eye, basis, world.tri, *box)  # all runs at once
 
-        def one(args):  # a run of rays, stage by stage (barriers: no fusion across stages)
+        def one(args):  # a run of rays, stage by stage, barriers between the stages
             x, y, order, count = args
             candidates = tests._replace(order=order, count=count)
             hit, corners = jax.lax.optimization_barrier(visible((x, y, candidates)))
