@@ -318,7 +318,7 @@ def camera_pass(structure, data, params, world: World, lightmap: Lightmap, folde
     """Render the (H, W, 3) linear sRGB image (pure, jit-safe, chunked over rays)."""
     cam = params["camera"]
     h, w, ss = structure.height, structure.width, structure.supersampling
-    if not structure.optics.any_dielectric and data.get("clusters") is None:
+    if structure.pinhole_camera:  # decided at load: no glass, no cluster culling
         return _pinhole_pass(structure, data, params, world, lightmap, folded)
     # Glass, or a scene large enough for cluster culling.
     x, y, basis = image_plane(w, h, ss, cam)
@@ -512,14 +512,13 @@ def _sparse(shade_block, flag, positions, rays: int, dtype):
     blocks = -(-n // per)
     count = jnp.sum(flag)
     where = _compact(flag, blocks * per).reshape(blocks, per)
-    chunks = 2 if per * rays % 2 == 0 else 1  # the shader's loops want (chunks, size)
 
     def one(args):
         b, p = args
 
         def run(p):
             px, py = positions(jnp.minimum(p, n - 1))
-            rgb, _ = shade_block((px.reshape(chunks, -1), py.reshape(chunks, -1)))
+            rgb, _ = shade_block((px.reshape(1, -1), py.reshape(1, -1)))
             return tuple(c.reshape(per, rays).mean(axis=1) for c in rgb)
 
         def skip(p):
@@ -588,9 +587,9 @@ def _run_blocks(shade_block, tiles: _Tiles, chunk: int, pixel_xy):
     **Returns:** `(rgb, hit)`: (n, 3) linear sRGB and the (n,) `raycast.Hit`.
     """
     n, t = tiles.n, tiles.count
-    n_chunks = max(2, -(-n // chunk))
+    n_chunks = -(-n // chunk)
     n_blocks = -(-n_chunks // _CHUNKS_PER_BLOCK)
-    k = max(2, -(-n_chunks // n_blocks))
+    k = -(-n_chunks // n_blocks)
     per_chunk = -(-t // (n_blocks * k))  # tiles
     tile = jnp.minimum(jnp.arange(n_blocks * k * per_chunk, dtype=jnp.int32), t - 1)
     ray = tile[:, None] * tiles.per + jnp.arange(tiles.per, dtype=jnp.int32)

@@ -290,11 +290,17 @@ def _pinhole_constants(eye, basis, tri, tol):
     return k @ jnp.stack(basis, axis=1)  # dot with (F, R, U): (T, 4, 3)
 
 
+def _pinhole_tol(dtype):
+    """The edge tolerance the pinhole edge functions are widened by (see
+    `_pinhole_constants`), and that the barycentrics take back off."""
+    return 16 * jnp.finfo(dtype).eps
+
+
 def _pinhole_impl(eye, directions, tri, x, y, basis, tmin, candidates):
     """Nearest hit of rays from one eye through image-plane points: the forward pass."""
     eye, directions, tri, x, y, basis = jax.lax.stop_gradient((eye, directions, tri, x, y, basis))
     dtype = x.dtype
-    tol = 16 * jnp.finfo(dtype).eps
+    tol = _pinhole_tol(dtype)
     f, r, up = basis
     length = jnp.sqrt(sum((f[c] + x * r[c] + y * up[c]) ** 2 for c in range(3)))
     wmax = length / tmin if tmin > 0 else jnp.full_like(x, jnp.inf)  # t > tmin  <=>  w < wmax
@@ -408,8 +414,7 @@ def pinhole_candidates(eye, basis, tri, lo_x, hi_x, lo_y, hi_y) -> Candidates:
     **Returns:** `Candidates` with (B, T) `order` and (B,) `count`.
     """
     eye, basis, tri = jax.lax.stop_gradient((eye, tuple(basis), tri))
-    tol = 16 * jnp.finfo(tri.dtype).eps
-    k = _pinhole_constants(eye, basis, tri, tol)  # (T, 4, 3)
+    k = _pinhole_constants(eye, basis, tri, _pinhole_tol(tri.dtype))  # (T, 4, 3)
 
     def top(lo, hi, coef):  # (B, T, 4): the largest of coef * [lo, hi]
         return jnp.maximum(coef * lo[:, None, None], coef * hi[:, None, None])
