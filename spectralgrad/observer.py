@@ -27,6 +27,7 @@ __all__ = [
     "XYZ_TO_LINEAR_SRGB",
     "LINEAR_SRGB_TO_XYZ",
     "cmf_matrix",
+    "matching_functions",
     "xyz_to_linear_srgb",
     "linear_srgb_to_xyz",
     "encode_srgb",
@@ -74,6 +75,32 @@ def cmf_matrix(grid: WavelengthGrid) -> np.ndarray:
     A float64 array of shape `(3, bins)`.
     """
     return _cmf_matrix(grid).copy()
+
+
+def matching_functions(wavelengths) -> np.ndarray:
+    """The observer's colour matching functions at given wavelengths, per nm.
+
+    The CIE 1931 functions are interpolated linearly in colour-science's 1 nm
+    table (zero outside 360-830 nm) and divided by `Y_NORM`, the normalisation
+    of `cmf_matrix`: with weights `w` of a quadrature in nm,
+    `(matching_functions(λ) * w) @ s(λ)` is the XYZ of the spectrum `s`, and a
+    spectrum equal to 1 everywhere has `Y = 1`. At whole nanometres these are
+    the table's own values, so 1 nm weights give colour-science's `Integration`.
+    The fine fold of direct light (`direct`) takes its observer from here.
+
+    **Arguments:**
+
+    - `wavelengths`: sample wavelengths in nm, shape `(K,)`.
+
+    **Returns:**
+
+    A float64 array of shape `(3, K)`.
+    """
+    wl = np.asarray(wavelengths, dtype=np.float64)
+    rows = [
+        np.interp(wl, _CMF_WAVELENGTHS, _CMF_VALUES[:, k], left=0.0, right=0.0) for k in range(3)
+    ]
+    return np.stack(rows) / Y_NORM
 
 
 def _as_float(x) -> jnp.ndarray:

@@ -17,6 +17,7 @@ import numpy as np
 
 from .beams import beam_light, check_dark_bins
 from .camera import camera_pass
+from .direct import exact_fold
 from .lightmap import Lightmap, compute_lightmap
 from .materials import evaluate_spectra, fold
 from .world import build_world
@@ -27,6 +28,8 @@ __all__ = ["render", "render_image", "lightmap_pass", "camera_only", "make_rende
 def _prepare(structure, data, params):
     world = build_world(structure, data, params)
     folded = fold(data["cmf"], evaluate_spectra(structure, data, params))
+    if structure.direct_light == "exact":  # static
+        folded = exact_fold(structure, data, params, folded)
     return world, folded
 
 

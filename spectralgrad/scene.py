@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import accel, dielectric, fluorescence, geometry, observer, schema
+from . import accel, dielectric, direct, fluorescence, geometry, observer, schema
 from .beams import OpticsStructure, beam_params, dark_bins
 from .errors import ConfigError, suggest
 from .spectrum import SpectrumSpec, WavelengthGrid, evaluate_spectrum, parse_spectrum
@@ -85,6 +85,9 @@ class Structure:
     pinhole_camera: bool = False
     sparse_camera: bool = False
     adaptive_requested: bool = False
+    # render.direct_light, and for "exact" the 1 nm grid of the fold (direct.fine_grid).
+    direct_light: str = "bins"
+    fine_grid: WavelengthGrid | None = None
 
     @property
     def light_count(self) -> int:
@@ -439,10 +442,13 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
 
     params: dict[str, Any] = {}
     spectra: list[tuple[str, SpectrumSpec]] = []
+    tabulated: list[tuple[str, Any, np.ndarray]] = []  # for the exact fold
 
     def spectrum(value, where):
         spec, leaves = parse_spectrum(value, where, base_dir, grid)
         spectra.append((where, spec))
+        if spec.kind == "tabulated":
+            tabulated.append((where, value, leaves["values"]))
         return leaves
 
     def vec(x):
@@ -572,6 +578,16 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
             measured = fluorescence.read_matrix_csv(base_dir / mat["fluorescence"]["file"])
             matrix = fluorescence.resample_matrix(*measured, grid)
             data[f"reradiation.{name}"] = matrix.astype(dtype)
+    fine = None
+    if r["direct_light"] == "exact":
+        fine = direct.fine_grid(bool(fluorescent))
+        raw = [(w, direct.tabulated_data(v, base_dir), b) for w, v, b in tabulated]
+        data.update(direct.fine_data(grid, fine, raw, dtype))
+        for name, mat in cfg["materials"].items():
+            if mat.get("fluorescence") and "file" in mat["fluorescence"]:
+                measured = fluorescence.read_matrix_csv(base_dir / mat["fluorescence"]["file"])
+                matrix = fluorescence.resample_matrix(*measured, fine)
+                data[f"fine.reradiation.{name}"] = matrix.astype(dtype)
     optics = OpticsStructure(
         index_models=tuple(
             m["index_model"] if m["type"] == "dielectric" else None
@@ -622,6 +638,8 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
         pinhole_camera=pinhole,
         sparse_camera=pinhole and r["width"] * r["height"] >= SPARSE_CAMERA_FROM,
         adaptive_requested=r["adaptive_supersampling"],
+        direct_light=r["direct_light"],
+        fine_grid=fine,
     )
     params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), params)
     data = {k: jnp.asarray(v) for k, v in data.items()}

@@ -236,6 +236,16 @@ RENDER = {
         low=1,
         high=64,
     ),
+    "direct_light": Field(
+        "choice",
+        "exact",
+        "how the colours of direct light (Phong lights, ambient, fluorescent re-emission under"
+        " them) are folded with the observer: exact (on 1 nm cells, 360-830 nm, from 201 nm"
+        " with a fluorescent material; tabulated data with colour-science's interpolant, so the"
+        " bin count does not change them) or bins (on the wavelength grid's bins). Beams are"
+        " traced and deposited per bin either way",
+        choices=("exact", "bins"),
+    ),
     "drop_dark_bins": Field(
         "bool",
         True,

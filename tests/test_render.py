@@ -24,8 +24,9 @@ def _texel_luminance(scene):
 
 
 def _y_of_constant(scene, value=1.0):
-    """Y of a constant spectrum under the scene's observer."""
-    return float(np.asarray(scene.data["cmf"])[1].sum() * value)
+    """Y of a constant spectrum under the scene's observer (of the 1 nm fold, or the bins')."""
+    key = "fine.cmf" if scene.structure.direct_light == "exact" else "cmf"
+    return float(np.asarray(scene.data[key])[1].sum() * value)
 
 
 def test_lambert_and_inverse_square_on_a_plane():
