@@ -13,6 +13,18 @@ times (the first fit includes compilation; the others reuse it). `--json FILE`
 also writes the numbers. With noise (`--noise`, or the config's `[noise]`),
 start i gets a fresh draw, seeded `seed + i`.
 
+Targets rendered otherwise than the fit: `--target-set KEY=VALUE` (repeatable)
+loads the targets' scenes with these overrides too (after `--set`), renders
+every target from the truth once, and fits those images with the fit's own
+scenes; e.g. targets at 1 nm bins against a fit at 10 nm:
+
+    .venv/bin/python experiments/fit_recovery.py configs/fit_fluorescence.toml \
+        --target-set wavelengths.bins=360 --truth-seed 1
+
+Truths other than the config's: `--truth-set PATH=VALUE` (a free parameter's
+path, repeatable), or `--truth-seed N`, which draws every free parameter's
+truth uniformly within the middle half of its bounds (printed).
+
 Stage lists: comma-separated stages, each `pixel`, `cumsum:AXIS` (x, y, both,
 or xy for the integral image) or `blur:SIGMA` (pixels); e.g.
 `blur:4,blur:1,pixel`. Without `--stages`, the config's own stages run.
@@ -72,6 +84,47 @@ def draw_initial(spec: fitting.FitSpec, rng) -> dict[str, object]:
     }
 
 
+def draw_truth(spec: fitting.FitSpec, seed: int) -> dict[str, object]:
+    """Truths drawn uniformly within the middle half of every free parameter's bounds."""
+    layout = fitting._resolve_free(spec.free, [t.scene or spec.scene for t in spec.targets])
+    lo, hi = layout.low, layout.high
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        raise ConfigError("--truth-seed", "every free parameter needs finite bounds")
+    x = np.random.default_rng(seed).uniform(lo + 0.25 * (hi - lo), hi - 0.25 * (hi - lo))
+    return {
+        s.name: x[s.offset : s.offset + s.size].reshape(s.shape).tolist()
+        if s.shape
+        else float(x[s.offset])
+        for s in layout.slots
+    }
+
+
+def with_truth(spec: fitting.FitSpec, truth: dict[str, object]) -> fitting.FitSpec:
+    unknown = sorted(set(truth) - {f.path for f in spec.free})
+    if unknown:
+        raise ConfigError(f"--truth-set {unknown[0]}", "is not a free parameter of the fit")
+    free = [dataclasses.replace(f, truth=truth.get(f.path, f.truth)) for f in spec.free]
+    return dataclasses.replace(spec, free=free)
+
+
+def rendered_targets(fit_spec: fitting.FitSpec, target_spec: fitting.FitSpec) -> fitting.FitSpec:
+    """`fit_spec` with every target replaced by its image rendered from `target_spec`'s scene."""
+    import jax.numpy as jnp
+
+    from spectralgrad.renderer import render_uncached
+
+    scenes = [t.scene or target_spec.scene for t in target_spec.targets]
+    layout = fitting._resolve_free(target_spec.free, scenes)
+    targets = []
+    for fit_target, target, scene in zip(fit_spec.targets, target_spec.targets, scenes):
+        if target.image is not None:
+            raise ConfigError(f"target '{target.name}'", "--target-set needs synthetic targets")
+        params = fitting._set_free(scene.params, layout.slots, jnp.asarray(layout.truth))
+        image = np.asarray(render_uncached(scene, params), np.float64)
+        targets.append(dataclasses.replace(fit_target, image=image))
+    return dataclasses.replace(fit_spec, targets=targets)
+
+
 def run(spec, n, seed, stages, solver, verbose=True):
     rng = np.random.default_rng(seed)
     runs = []
@@ -84,7 +137,8 @@ def run(spec, n, seed, stages, solver, verbose=True):
             # A fresh noise draw per start: one fixed draw would bias every run alike.
             kw["noise"] = dataclasses.replace(spec.noise, seed=spec.noise.seed + i)
         res = spec.with_initial(init).run(uncertainty=False, **kw)
-        err = {k: np.abs(np.asarray(v, np.float64)) for k, v in res.error.items()}
+        signed = {k: np.asarray(v, np.float64) for k, v in res.error.items()}
+        err = {k: np.abs(v) for k, v in signed.items()}
         rel = {
             k: err[k] / np.maximum(np.abs(np.asarray(res.truth[k], np.float64)), 1e-300)
             for k in err
@@ -96,6 +150,7 @@ def run(spec, n, seed, stages, solver, verbose=True):
                 "values": res.values,
                 "error": {k: v.tolist() for k, v in err.items()},
                 "relative_error": {k: v.tolist() for k, v in rel.items()},
+                "signed_error": {k: v.tolist() for k, v in signed.items()},
                 "converged": res.converged,
                 "success": ok,
                 "steps": res.steps,
@@ -156,6 +211,16 @@ def report(label, runs, parameters) -> dict:
                 f"  {p}: |error| median {med:.3g}, max {worst:.3g} "
                 f"(relative {100 * rmed:.2g} %, {100 * rworst:.2g} %) over successes"
             )
+    for p in parameters:  # the bias: signed errors over every run, converged or not
+        signed = [float(np.ravel(r["signed_error"][p])[0]) for r in runs]
+        truth = float(np.ravel(runs[0]["values"][p])[0]) - signed[0] if runs else math.nan
+        if signed:
+            med = statistics.median(signed)
+            out["errors"].setdefault(p, {})["signed_median_all"] = med
+            print(
+                f"  {p}: signed error median {med:+.3g} over all runs "
+                f"({100 * med / truth:+.2g} % of the truth {truth:.6g})"
+            )
     print(
         f"  time per fit: first {out['first_time']:.2f} s (with compilation), "
         f"then median {out['median_time']:.2f} s, max {out['max_time']:.2f} s; "
@@ -177,19 +242,62 @@ def main(argv=None) -> int:
     p.add_argument("--solver", choices=fitting.SOLVERS)
     p.add_argument("--noise", type=float, help="relative noise on synthetic targets")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument(
+        "--target-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="render the targets with this scene override too (repeatable)",
+    )
+    p.add_argument(
+        "--truth-set",
+        action="append",
+        default=[],
+        metavar="PATH=VALUE",
+        help="a free parameter's true value for the targets (repeatable)",
+    )
+    p.add_argument(
+        "--truth-seed", type=int, help="draw the truths within the middle half of the bounds"
+    )
     p.add_argument("--quiet", action="store_true", help="no line per run")
     p.add_argument("--json", help="also write the numbers to this file")
     args = p.parse_args(argv)
     try:
-        spec = fitting.load_fit_config(args.config, [parse_assignment(s) for s in args.set])
+        overrides = [parse_assignment(s) for s in args.set]
+        spec = fitting.load_fit_config(args.config, overrides)
         if args.noise is not None:
             spec.noise = fitting.Noise(relative=args.noise, seed=args.seed)
+        truth = draw_truth(spec, args.truth_seed) if args.truth_seed is not None else {}
+        truth.update(dict(parse_assignment(s) for s in args.truth_set))
+        if truth:
+            spec = with_truth(spec, truth)
+            print(
+                "truths"
+                + (f" (seed {args.truth_seed})" if args.truth_seed is not None else "")
+                + ": "
+                + ", ".join(f"{_name(k)} = {v:.6g}" for k, v in truth.items())
+            )
+        if args.target_set:
+            if spec.noise is not None:
+                raise ConfigError("--target-set", "noise is added only to synthetic targets")
+            target_overrides = [parse_assignment(s) for s in args.target_set]
+            target_spec = fitting.load_fit_config(args.config, overrides + target_overrides)
+            if truth:
+                target_spec = with_truth(target_spec, truth)
+            spec = rendered_targets(spec, target_spec)
+            ts = target_spec.scene.structure
+            print(
+                f"targets rendered with {', '.join(args.target_set)} "
+                f"({ts.grid.bins} bins, {ts.width}x{ts.height}, "
+                f"direct light {ts.direct_light})"
+            )
         lists = [(s, parse_stages(s)) for s in args.stages] if args.stages else [(None, None)]
         parameters = [f.path for f in spec.free]
         s = spec.scene.structure
         print(
             f"{args.config}: {len(spec.targets)} targets at {s.width}x{s.height}, "
-            f"{s.grid.bins} bins, {s.dtype}; solver {args.solver or spec.solver}; "
+            f"{s.grid.bins} bins, {s.dtype}, direct light {s.direct_light}; "
+            f"solver {args.solver or spec.solver}; "
             f"{args.n} random starts (seed {args.seed})"
             + (f"; noise {args.noise:g}" if args.noise else "")
         )
