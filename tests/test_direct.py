@@ -205,3 +205,16 @@ def test_image_gradients_through_the_exact_fold_match_float64_central_difference
         numeric = (float(loss(x + e)) - float(loss(x - e))) / (2 * h)
         assert grad[i] != 0, i
         assert abs(grad[i] - numeric) <= 1e-5 * abs(numeric), (i, grad[i], numeric)
+
+
+def test_bad_direct_light_names_the_key():
+    with pytest.raises(sg.ConfigError, match="render.direct_light"):
+        sg.load_scene(plane_scene(**{"render.direct_light": "fine"}))
+
+
+def test_bins_mode_has_no_fine_grid_and_exact_mode_is_static():
+    bins = sg.load_scene(plane_scene(**{"render.direct_light": "bins"}))
+    assert bins.structure.fine_grid is None and "fine.cmf" not in bins.data
+    exact = sg.load_scene(plane_scene())
+    assert exact.structure.fine_grid.bins == 471  # 360-830 nm, no fluorescent material
+    hash(exact.structure)
