@@ -14,7 +14,8 @@ also writes the numbers. With noise (`--noise`, or the config's `[noise]`),
 start i gets a fresh draw, seeded `seed + i`.
 
 Targets rendered otherwise than the fit: `--target-set KEY=VALUE` (repeatable)
-loads the targets' scenes with these overrides too (after `--set`), renders
+loads the targets' scenes with these overrides too (over `--set` and the fit
+config's `[set]`; a target's own `set` still applies after them), renders
 every target from the truth once, and fits those images with the fit's own
 scenes; e.g. targets at 1 nm bins against a fit at 10 nm:
 
@@ -105,6 +106,19 @@ def with_truth(spec: fitting.FitSpec, truth: dict[str, object]) -> fitting.FitSp
         raise ConfigError(f"--truth-set {unknown[0]}", "is not a free parameter of the fit")
     free = [dataclasses.replace(f, truth=truth.get(f.path, f.truth)) for f in spec.free]
     return dataclasses.replace(spec, free=free)
+
+
+def target_config(path: str, overrides: list[tuple[str, object]]) -> dict:
+    """The fit config with `overrides` added to its `[set]` (so they win over it)."""
+    import pathlib
+
+    from spectralgrad.scene import load_config
+
+    cfg, base_dir = load_config(path)
+    if isinstance(cfg.get("scene"), str):
+        cfg["scene"] = str(pathlib.Path(base_dir) / cfg["scene"])
+    cfg["set"] = dict(cfg.get("set", {})) | dict(overrides)
+    return cfg
 
 
 def rendered_targets(fit_spec: fitting.FitSpec, target_spec: fitting.FitSpec) -> fitting.FitSpec:
@@ -280,8 +294,10 @@ def main(argv=None) -> int:
         if args.target_set:
             if spec.noise is not None:
                 raise ConfigError("--target-set", "noise is added only to synthetic targets")
-            target_overrides = [parse_assignment(s) for s in args.target_set]
-            target_spec = fitting.load_fit_config(args.config, overrides + target_overrides)
+            target_spec = fitting.load_fit_config(
+                target_config(args.config, [parse_assignment(s) for s in args.target_set]),
+                overrides,
+            )
             if truth:
                 target_spec = with_truth(target_spec, truth)
             spec = rendered_targets(spec, target_spec)
