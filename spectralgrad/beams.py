@@ -650,7 +650,7 @@ def beam_light(structure, data, params, world, folded):
     """
     o = structure.optics
     area = _texel_area(data, world)
-    total = jnp.zeros((structure.texel_count, 3), world.tri.dtype)
+    total = jnp.zeros((structure.texel_count, folded.response.shape[1]), world.tri.dtype)
     for b in range(len(o.beam_names)):
         traced = o.traced_bins(b, structure.grid.bins)
         if not traced:  # a beam dark in every bin emits nothing

@@ -178,7 +178,7 @@ def _specular(structure, data, params, world, lightmap, folded, origins, dirs, h
     normal = shading_normal(world, idx, hit.u, hit.v, structure.any_smooth)
     m = data["tri_material"][idx]
     vis = jnp.einsum("rk,rkl->rl", tw, lightmap.visibility[ti])
-    colour = folded.specular[m]  # (R, L, 3)
+    colour = folded.specular[m]  # (R, L, C): C colour channels, or one per bin
     spec = _specular_terms(
         structure,
         params,
@@ -187,7 +187,7 @@ def _specular(structure, data, params, world, lightmap, folded, origins, dirs, h
         [origins[:, k] + hit.t * dirs[:, k] for k in range(3)],
         folded.shininess[m],
         [vis[:, k] for k in range(structure.light_count)],
-        [[colour[:, k, c] for c in range(3)] for k in range(structure.light_count)],
+        [[colour[:, k, c] for c in range(colour.shape[-1])] for k in range(structure.light_count)],
     )
     return jnp.stack(spec, axis=-1)
 
@@ -197,10 +197,11 @@ def _specular_terms(structure, params, n, d, point, shininess, vis, colour):
 
     **Arguments:** the shading normal `n`, ray direction `d` and hit `point`
     (3 arrays each), the Phong exponent, per-light visibility (L arrays) and
-    per-light specular colour (L lists of 3 arrays: `C @ (Ks I_l)`).
+    per-light specular colour (L lists of C arrays: `C @ (Ks I_l)`).
     """
     factors = _specular_factors(structure, params, n, d, point, shininess, vis)
-    return [sum(f * colour[k][c] for k, f in enumerate(factors)) for c in range(3)]
+    channels = len(colour[0])
+    return [sum(f * colour[k][c] for k, f in enumerate(factors)) for c in range(channels)]
 
 
 def _specular_factors(structure, params, n, d, point, shininess, vis):
@@ -297,7 +298,7 @@ def _shade_through_glass(structure, data, params, world, lightmap, folded, origi
         jnp.ones((n,), origins.dtype),
         jnp.ones((n,), bool),
         jnp.full((n,), -1, jnp.int32),
-        jnp.zeros_like(origins),
+        jnp.zeros((n, folded.ambient.shape[-1]), origins.dtype),
     )
     state, refl = bounce(state, final=o.glass_bounces == 0, first=True)
     if refl is not None:
@@ -474,11 +475,12 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded):
             col, row = tiles.col_row(ray_of(p))
             return col.astype(dtype)[:, None] + sub_x, row.astype(dtype)[:, None] + sub_y
 
-        values, where = _sparse(shader(_CULL_RAYS), edge, subpixels, ss * ss, dtype)
+        channels = data["xyz_to_rgb"].shape[0]
+        values, where = _sparse(shader(_CULL_RAYS), edge, subpixels, ss * ss, dtype, channels)
         where = jnp.where(where < n, ray_of(jnp.minimum(where, n - 1)), n)
         rgb = rgb.at[where].set(values, mode="drop")
-    image = tiles.to_grid(rgb)  # (H grid, W grid, 3)
-    return image.reshape(height, grid, width, grid, 3).mean(axis=(1, 3))
+    image = tiles.to_grid(rgb)  # (H grid, W grid, C)
+    return image.reshape(height, grid, width, grid, image.shape[-1]).mean(axis=(1, 3))
 
 
 def _compact(flag, size: int):
@@ -495,7 +497,7 @@ def _compact(flag, size: int):
     return out.at[slot].set(jnp.arange(n, dtype=jnp.int32), mode="drop")
 
 
-def _sparse(shade_block, flag, positions, rays: int, dtype):
+def _sparse(shade_block, flag, positions, rays: int, dtype, channels: int = 3):
     """Shade the flagged entries of `flag` (n,): `rays` rays each, averaged.
 
     The flagged indices are packed to the front (`_compact`) and shaded in
@@ -522,7 +524,7 @@ def _sparse(shade_block, flag, positions, rays: int, dtype):
             return tuple(c.reshape(per, rays).mean(axis=1) for c in rgb)
 
         def skip(p):
-            return tuple(jnp.zeros((per,), dtype) for _ in range(3))
+            return tuple(jnp.zeros((per,), dtype) for _ in range(channels))
 
         return jax.lax.cond(b * per < count, run, skip, p)
 
@@ -651,15 +653,16 @@ def _pinhole_shader(structure, data, params, world, lightmap, folded, cull: int)
         corners += ((row0 + rs + 1, jnp.where(valid, fu, 0) * fv),)
         return hit, corners
 
-    table = lightmap.table(data["xyz_to_rgb"])  # (3 + L, X): linear sRGB, visibility
+    table = lightmap.table(data["xyz_to_rgb"])  # (C + L, X): output channels, visibility
     m_t = data["tri_material"]
     n_lights = structure.light_count
+    nc = data["xyz_to_rgb"].shape[0]  # output channels: 3, or one per bin
     specular = structure.any_specular and n_lights > 0
     per_tri = {}
     if specular:
         per_tri["shininess"] = folded.shininess[m_t]
         colour = jnp.einsum("rc,mlc->mlr", data["xyz_to_rgb"], folded.specular)  # linear sRGB
-        per_tri["colour"] = colour[m_t].reshape(-1, 3 * n_lights).T  # (3L, T)
+        per_tri["colour"] = colour[m_t].reshape(-1, nc * n_lights).T  # (CL, T)
         per_tri["normal"] = world.normal.T  # (3, T)
         if structure.any_smooth:
             per_tri["vertex_normals"] = world.vertex_normals.reshape(-1, 9).T  # (9, T)
@@ -672,12 +675,12 @@ def _pinhole_shader(structure, data, params, world, lightmap, folded, cull: int)
         return [sum(wt * table[c][i] for i, wt in corners) for c in channels]
 
     def fetch(corners):
-        return texels(corners, range(3))
+        return texels(corners, range(nc))
 
     def spec_inputs(hit, corners):
         idx = jnp.where(hit.valid, hit.index, 0)
         got = {
-            "vis": texels(corners, range(3, 3 + n_lights)),
+            "vis": texels(corners, range(nc, nc + n_lights)),
             "shininess": per_tri["shininess"][idx],
             "colour": [col[idx] for col in per_tri["colour"]],
             "normal": _shading_normal(per_tri, idx, hit.u, hit.v),
@@ -695,17 +698,17 @@ def _pinhole_shader(structure, data, params, world, lightmap, folded, cull: int)
                 structure, params, got["normal"], d, point, got["shininess"], got["vis"]
             )
             colour = got["colour"]
-            return [sum(f * colour[3 * li + c] for li, f in enumerate(factors)) for c in range(3)]
+            return [sum(f * colour[nc * li + c] for li, f in enumerate(factors)) for c in range(nc)]
 
         if not structure.specular_split:
             return run(None)
         shows = jnp.any(hit.valid & has_specular[jnp.where(hit.valid, hit.index, 0)])
-        return jax.lax.cond(shows, run, lambda _: [jnp.zeros_like(x) for _ in range(3)], None)
+        return jax.lax.cond(shows, run, lambda _: [jnp.zeros_like(x) for _ in range(nc)], None)
 
     def combine(args):
         rgb, extra = args
         if extra is not None:
-            rgb = [rgb[c] + extra[c] for c in range(3)]
+            rgb = [rgb[c] + extra[c] for c in range(len(rgb))]
         return tuple(c * exposure for c in rgb)
 
     def shade_block(pixel_xy):

@@ -1,6 +1,7 @@
 """The `spectralgrad` command.
 
-    spectralgrad render CONFIG -o OUT [--set KEY=VALUE ...] [--width W] [--height H] [--quiet]
+    spectralgrad render CONFIG -o OUT [--set KEY=VALUE ...] [--width W] [--height H] [--spectral]
+                               [--quiet]
     spectralgrad info CONFIG [--set KEY=VALUE ...]
     spectralgrad trace CONFIG -o paths.json [--set KEY=VALUE ...]
     spectralgrad fit FIT_CONFIG -o DIR [--set KEY=VALUE ...] [--solver NAME] [--max-steps N]
@@ -40,6 +41,11 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("-o", "--output", required=True, help="output image (.png, .exr, .npy)")
     r.add_argument("--width", type=int, help="image width (overrides render.width)")
     r.add_argument("--height", type=int, help="image height (overrides render.height)")
+    r.add_argument(
+        "--spectral",
+        action="store_true",
+        help="write per-bin spectral radiance to .exr or .npy (sets output.spectral)",
+    )
     i = sub.add_parser("info", help="print a scene's structure and which passes run")
     common(i)
     t = sub.add_parser("trace", help="write every beam ray's path (events) to JSON")
@@ -75,14 +81,25 @@ def _render(args) -> int:
     from .scene import load_scene
 
     progress = Progress(args.quiet)
-    out = io.check_output_path(args.output)
+    overrides = _overrides(args)
+    if args.spectral:
+        out = io.check_spectral_path(args.output)
+        overrides.append(("output.spectral", True))
+    else:
+        out = io.check_output_path(args.output)
     with progress.step(f"loading {args.config}"):
-        scene = load_scene(args.config, _overrides(args))
+        scene = load_scene(args.config, overrides)
+    spectral = scene.config["output"]["spectral"]
+    if spectral:
+        io.check_spectral_path(out)
     with progress.step("rendering (compiles on first use)"):
         image = render(scene)
         image.block_until_ready()
     with progress.step(f"writing {out}"):
-        io.write_image(out, image)
+        if spectral:
+            io.write_spectral_image(out, image, scene.structure.grid.centres)
+        else:
+            io.write_image(out, image)
     return 0
 
 

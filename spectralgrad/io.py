@@ -1,4 +1,4 @@
-"""Writing images: PNG (sRGB, 8-bit), EXR and NPY (linear sRGB, float32).
+"""Writing images: PNG (sRGB, 8-bit), EXR and NPY (linear, float32), spectral EXR and NPY.
 
 Every file is written to a temporary file in the target directory and renamed
 into place, so a failed or interrupted write never leaves a partial output.
@@ -16,7 +16,18 @@ import numpy as np
 from . import observer
 from .errors import ConfigError
 
-__all__ = ["IMAGE_FORMATS", "check_output_path", "atomic_write", "write_image"]
+__all__ = [
+    "IMAGE_FORMATS",
+    "SPECTRAL_FORMATS",
+    "check_output_path",
+    "check_spectral_path",
+    "atomic_write",
+    "write_image",
+    "write_spectral_image",
+    "read_spectral_image",
+    "spectral_channel_name",
+    "wavelengths_path",
+]
 
 IMAGE_FORMATS = (".png", ".exr", ".npy")
 
@@ -90,3 +101,126 @@ def write_image(path, rgb) -> pathlib.Path:
     except OSError as e:
         raise ConfigError(str(path), f"cannot write: {e.strerror or e}") from None
     return path
+
+
+# ------------------------------------------------------------------ spectral images
+
+SPECTRAL_FORMATS = (".exr", ".npy")
+SPECTRAL_LAYOUT_VERSION = "1.0"
+"""`spectralLayoutVersion` of Fichet et al., "An OpenEXR Layout for Spectral Images" (JCGT 2021)."""
+EMISSIVE_UNITS = "W.m^-2.sr^-1"
+"""`emissiveUnits` written (the layout's radiance unit; values are per nm, see docs)."""
+
+
+def spectral_channel_name(wavelength: float) -> str:
+    """The layout's emissive channel for a wavelength: `S0.555,000000nm` (comma decimal)."""
+    return "S0." + f"{float(wavelength):.6f}".replace(".", ",") + "nm"
+
+
+def parse_spectral_channel(name: str) -> float | None:
+    """The wavelength (nm) of an emissive `S0.<wavelength>nm` channel, else `None`."""
+    if not (name.startswith("S0.") and name.endswith("nm")):
+        return None
+    try:
+        return float(name[3:-2].replace(",", "."))
+    except ValueError:
+        return None
+
+
+def wavelengths_path(path) -> pathlib.Path:
+    """Where the wavelengths of a spectral `X.npy` lie: `X.wavelengths.npy`."""
+    path = pathlib.Path(path)
+    return path.with_name(path.stem + ".wavelengths.npy")
+
+
+def check_spectral_path(path) -> pathlib.Path:
+    """`check_output_path` for spectral images (.exr or .npy only)."""
+    path = pathlib.Path(path)
+    if path.suffix.lower() not in SPECTRAL_FORMATS:
+        raise ConfigError(
+            str(path),
+            "a spectral image is written as .exr (spectral OpenEXR layout) or .npy "
+            "(with X.wavelengths.npy)",
+            path.suffix,
+        )
+    return check_output_path(path, SPECTRAL_FORMATS)
+
+
+def write_spectral_image(path, image, wavelengths) -> pathlib.Path:
+    """Write an (H, W, N) spectral image, float32, with its bin centres (nm).
+
+    `.exr`: one channel per bin, `S0.<wavelength>nm`, with the
+    `spectralLayoutVersion` and `emissiveUnits` attributes of the spectral
+    OpenEXR layout. `.npy`: the (H, W, N) array, and the (N,) float64
+    wavelengths in `X.wavelengths.npy` beside it (both written atomically).
+    """
+    path = check_spectral_path(path)
+    image = np.asarray(image, np.float32)
+    wavelengths = np.asarray(wavelengths, np.float64)
+    if image.ndim != 3 or image.shape[-1] != wavelengths.shape[0]:
+        raise ValueError(f"an (H, W, {wavelengths.shape[0]}) image expected, got {image.shape}")
+    try:
+        if path.suffix.lower() == ".npy":
+            with atomic_write(path) as tmp, atomic_write(wavelengths_path(path)) as tmp_wl:
+                with open(tmp, "wb") as f:
+                    np.save(f, image)
+                with open(tmp_wl, "wb") as f:
+                    np.save(f, wavelengths)
+        else:
+            import OpenEXR
+
+            channels = {
+                spectral_channel_name(wl): np.ascontiguousarray(image[..., k])
+                for k, wl in enumerate(wavelengths)
+            }
+            header = {
+                "compression": OpenEXR.ZIP_COMPRESSION,
+                "type": OpenEXR.scanlineimage,
+                "spectralLayoutVersion": SPECTRAL_LAYOUT_VERSION,
+                "emissiveUnits": EMISSIVE_UNITS,
+            }
+            with atomic_write(path) as tmp, OpenEXR.File(header, channels) as f:
+                f.write(str(tmp))
+    except OSError as e:
+        raise ConfigError(str(path), f"cannot write: {e.strerror or e}") from None
+    return path
+
+
+def read_spectral_image(path, where: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """An (H, W, N) spectral image and its (N,) wavelengths, or `None` if `path`
+    is not a spectral image (an EXR without `S0.*nm` channels, an `.npy`
+    without `X.wavelengths.npy`). Errors name `where` and the file."""
+    path = pathlib.Path(path)
+    suffix = path.suffix.lower()
+    try:
+        if suffix == ".npy":
+            wl_path = wavelengths_path(path)
+            if not wl_path.is_file():
+                return None
+            image = np.load(path, allow_pickle=False)
+            wavelengths = np.load(wl_path, allow_pickle=False)
+        elif suffix == ".exr":
+            import OpenEXR
+
+            with OpenEXR.File(str(path)) as f:
+                channels = f.channels()
+                found = [(parse_spectral_channel(n), n) for n in channels]
+                found = sorted((wl, n) for wl, n in found if wl is not None)
+                if not found:
+                    return None
+                image = np.stack([np.asarray(channels[n].pixels) for _, n in found], axis=-1)
+                wavelengths = np.array([wl for wl, _ in found])
+        else:
+            return None
+    except Exception as e:  # a corrupt or unreadable file
+        raise ConfigError(where, f"cannot read the spectral image: {e}", str(path)) from None
+    image = np.asarray(image, np.float64)
+    wavelengths = np.asarray(wavelengths, np.float64)
+    if wavelengths.ndim != 1 or image.ndim != 3 or image.shape[-1] != wavelengths.shape[0]:
+        raise ConfigError(
+            where,
+            f"{path.name} is not an (H, W, N) image with N wavelengths in "
+            f"{wavelengths_path(path).name}",
+            [list(image.shape), list(wavelengths.shape)],
+        )
+    return image, wavelengths

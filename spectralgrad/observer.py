@@ -8,11 +8,13 @@ that a spectrum equal to 1 everywhere has `Y = 1`.
 from __future__ import annotations
 
 import functools
+import pathlib
 import warnings
 
 import jax.numpy as jnp
 import numpy as np
 
+from .errors import ConfigError
 from .spectrum import WavelengthGrid, bin_tabulated
 
 with warnings.catch_warnings():
@@ -33,6 +35,13 @@ __all__ = [
     "decode_srgb",
     "to_uint8",
     "delta_e_2000",
+    "CIE_1931",
+    "Response",
+    "camera_names",
+    "load_response",
+    "read_response_csv",
+    "render_matrices",
+    "spectral_to_output",
 ]
 
 CMFS_NAME = "CIE 1931 2 Degree Standard Observer"
@@ -184,3 +193,189 @@ def delta_e_2000(xyz_a, xyz_b, white_xyz) -> np.ndarray:
     lab_a = colour.XYZ_to_Lab(np.asarray(xyz_a, dtype=np.float64) / white[1], white_xy)
     lab_b = colour.XYZ_to_Lab(np.asarray(xyz_b, dtype=np.float64) / white[1], white_xy)
     return np.asarray(colour.delta_E(lab_a, lab_b, method="CIE 2000"))
+
+
+# ------------------------------------------------------------------ camera responses
+
+CIE_1931 = "CIE 1931"
+"""The default `camera.response`: the CIE 1931 observer, images in linear sRGB."""
+
+
+class Response:
+    """The spectral response of the image's three channels, and their output space.
+
+    A response gives three sensitivity curves at any wavelengths
+    (`sensitivities`), their bin-integrated matrix on a grid (`matrix`, what
+    the renderer folds spectra with), and the (3, 3) matrix from the
+    response's space to the image's channels (`to_output`). For `CIE 1931`
+    the curves are the colour matching functions over `Y_NORM`, `matrix` is
+    `cmf_matrix` and `to_output` is `XYZ_TO_LINEAR_SRGB`. For a camera they
+    are its red, green and blue sensitivities over `norm` (the integral of
+    the green one, so a spectrum equal to 1 everywhere gives G = 1 and exposure
+    keeps its meaning), and `to_output` is the identity: the image holds the
+    camera's raw linear RGB.
+
+    The tabulated samples define a piecewise-linear function, zero outside
+    their range. Two responses are equal when their names are.
+    """
+
+    def __init__(self, name: str, wavelengths, values, norm: float, to_output, raw: bool):
+        self.name = name
+        self.wavelengths = np.array(wavelengths, np.float64)
+        self.values = np.array(values, np.float64)  # (n, 3)
+        self.norm = float(norm)
+        self.to_output = np.array(to_output, np.float64)
+        self.raw = raw
+        for a in (self.wavelengths, self.values, self.to_output):
+            a.flags.writeable = False
+
+    def __repr__(self) -> str:
+        return f"Response({self.name!r})"
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, Response) and other.name == self.name
+
+    def __hash__(self) -> int:
+        return hash(self.name)
+
+    def sensitivities(self, wavelengths) -> np.ndarray:
+        """(3, K): the three curves at `wavelengths` (nm), over `norm`; 0 outside the data."""
+        wl = np.asarray(wavelengths, np.float64)
+        rows = [np.interp(wl, self.wavelengths, self.values[:, k], 0.0, 0.0) for k in range(3)]
+        return np.stack(rows) / self.norm
+
+    def matrix(self, grid: WavelengthGrid) -> np.ndarray:
+        """(3, N): each curve's bin average times the bin width, over `norm`.
+
+        `matrix(grid) @ s` integrates a binned spectrum `s` against the curves.
+        For `CIE 1931` this is `cmf_matrix(grid)`, bit for bit.
+        """
+        if self.name == CIE_1931:
+            return cmf_matrix(grid)
+        rows = [bin_tabulated(self.wavelengths, self.values[:, k], grid) for k in range(3)]
+        return np.stack(rows) * grid.widths / self.norm
+
+
+CIE_1931_RESPONSE = Response(
+    CIE_1931, _CMF_WAVELENGTHS, _CMF_VALUES, Y_NORM, XYZ_TO_LINEAR_SRGB, False
+)
+
+
+def camera_names() -> list[str]:
+    """The names `camera.response` takes: `CIE 1931` and colour-science's cameras."""
+    return [CIE_1931, *colour.MSDS_CAMERA_SENSITIVITIES]
+
+
+def _camera(wavelengths, values, name: str, where: str, value) -> Response:
+    norm = float(np.trapezoid(values[:, 1], wavelengths))
+    if not norm > 0:
+        raise ConfigError(where, "the green sensitivity integrates to 0", value)
+    return Response(name, wavelengths, values, norm, np.eye(3), True)
+
+
+def read_response_csv(path, where: str) -> tuple[np.ndarray, np.ndarray]:
+    """Read camera sensitivities from a CSV file: rows `wavelength, r, g, b`.
+
+    A first row that is not numbers is a header and is skipped, as are blank
+    lines and lines starting with `#`. Wavelengths (nm) must strictly increase
+    and lie in 200-2000 nm; sensitivities must be finite and non-negative.
+
+    **Returns:** `(wavelengths (n,), values (n, 3))`, float64.
+    """
+    name = str(path)
+    try:
+        text = pathlib.Path(path).read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise ConfigError(where, "no such sensitivity file", name) from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(where, f"cannot read {name}: {e}") from None
+    rows = []
+    for number, line in enumerate(text.splitlines(), start=1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        cells = [c.strip() for c in line.split(",")]
+        try:
+            values = [float(c) for c in cells]
+        except ValueError:
+            if not rows and number == _first_line(text):
+                continue  # a header
+            raise ConfigError(f"{name}:{number}", "expected numbers", line) from None
+        if len(values) != 4:
+            raise ConfigError(f"{name}:{number}", "expected 4 columns: wavelength, r, g, b", line)
+        rows.append(values)
+    if len(rows) < 2:
+        raise ConfigError(
+            where, f"{name} needs at least two rows of wavelength, r, g, b", len(rows)
+        )
+    data = np.array(rows, np.float64)
+    if not np.all(np.isfinite(data)):
+        raise ConfigError(where, f"{name}: values must be finite")
+    wl, values = data[:, 0], data[:, 1:]
+    if np.any(np.diff(wl) <= 0):
+        raise ConfigError(where, f"{name}: wavelengths must strictly increase")
+    if wl[0] < 200 or wl[-1] > 2000:
+        raise ConfigError(where, f"{name}: wavelengths must lie in 200-2000 nm", [wl[0], wl[-1]])
+    if np.any(values < 0):
+        raise ConfigError(where, f"{name}: sensitivities must not be negative", float(values.min()))
+    return wl, values
+
+
+def _first_line(text: str) -> int:
+    for number, line in enumerate(text.splitlines(), start=1):
+        line = line.strip()
+        if line and not line.startswith("#"):
+            return number
+    return 0
+
+
+def load_response(value, base_dir=None, where: str = "camera.response") -> Response:
+    """The `Response` a `camera.response` value names.
+
+    **Arguments:**
+
+    - `value`: `"CIE 1931"`, a name from `camera_names()` (matched exactly or
+      case-insensitively), or `{ file = "sens.csv" }` (see `read_response_csv`).
+    - `base_dir`: the directory a file is relative to.
+    - `where`: the config key for errors.
+    """
+    if isinstance(value, str):
+        names = camera_names()
+        match = [n for n in names if n == value] or [
+            n for n in names if n.casefold() == value.casefold()
+        ]
+        if len(match) != 1:
+            raise ConfigError(where, f"unknown camera response; known: {', '.join(names)}", value)
+        name = match[0]
+        if name == CIE_1931:
+            return CIE_1931_RESPONSE
+        msds = colour.MSDS_CAMERA_SENSITIVITIES[name]
+        wl = np.array(msds.wavelengths, np.float64)
+        return _camera(wl, np.array(msds.values, np.float64), name, where, value)
+    if isinstance(value, dict):
+        if set(value) != {"file"} or not isinstance(value["file"], str):
+            raise ConfigError(where, 'expected a camera name or { file = "sens.csv" }', value)
+        path = pathlib.Path(base_dir or ".") / value["file"]
+        wl, values = read_response_csv(path, f"{where}.file")
+        return _camera(wl, values, f"file:{path.resolve()}", f"{where}.file", value["file"])
+    raise ConfigError(where, 'expected a camera name or { file = "sens.csv" }', value)
+
+
+def render_matrices(response: Response, grid: WavelengthGrid, spectral: bool = False):
+    """What the renderer folds spectra with, and what takes that to the image.
+
+    **Returns:** `(fold, to_output)`: for colour images `response.matrix(grid)`
+    (3, N) and `response.to_output` (3, 3); for spectral images the (N, N)
+    identity twice, so the lit textures and the image hold each bin's
+    average spectral radiance.
+    """
+    if spectral:
+        eye = np.eye(grid.bins)
+        return eye, eye
+    return response.matrix(grid), response.to_output
+
+
+def spectral_to_output(spectral, response: Response, grid: WavelengthGrid) -> np.ndarray:
+    """(..., 3): a spectral image (..., N) on `grid` folded to the response's output."""
+    m = response.to_output @ response.matrix(grid)
+    return np.asarray(spectral, np.float64) @ m.T

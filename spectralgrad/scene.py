@@ -547,6 +547,9 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
     accelerate = r["acceleration"] == "clusters" or (
         r["acceleration"] == "auto" and len(world_tris) >= accel.ACCELERATE_ABOVE
     )
+    # The observer or camera (3, N) and its output matrix; spectral output: identities.
+    response = observer.load_response(cfg["camera"]["response"], base_dir)
+    fold_matrix, to_output = observer.render_matrices(response, grid, cfg["output"]["spectral"])
     tri_object = np.concatenate([np.full(b - a, k) for k, (a, b) in enumerate(slices)])
     surface = geometry.surface_ids(
         local_tris, tri_object * len(material_index) + np.asarray(tri_material)
@@ -561,9 +564,9 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
         "offset": layout.offset.astype(np.int32),
         "texel_tri": layout.texel_tri.astype(np.int32),
         "texel_st": np.stack([layout.texel_s, layout.texel_t], axis=-1).astype(dtype),
-        "cmf": observer.cmf_matrix(grid).astype(dtype),
+        "cmf": fold_matrix.astype(dtype),
         "edges": grid.edges.astype(dtype),
-        "xyz_to_rgb": np.asarray(observer.XYZ_TO_LINEAR_SRGB, dtype),
+        "xyz_to_rgb": np.asarray(to_output, dtype),
     }
     if accelerate:
         data["clusters"] = accel.build_clusters(world_tris)

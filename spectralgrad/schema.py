@@ -34,7 +34,8 @@ class Field:
 
     - `kind`: "float", "int", "bool", "str", "vec3", "scale" (a float or a vec3),
       "spectrum", "table" (a table of strings), "choice", "auto_float" (a float
-      or the string "auto"), or "subtable" (a table checked against
+      or the string "auto"), "response" (a camera name or a file table, checked
+      by `observer.load_response`), or "subtable" (a table checked against
       `SUBTABLES[sub]`).
     - `low`/`high`: bounds; `open_low`/`open_high` make them strict.
     - `choices`: the allowed strings for "choice".
@@ -117,6 +118,8 @@ def _check_value(value: Any, where: str, field: Field) -> Any:
         return dict(value)
     if kind == "spectrum":
         return value  # parsed by spectrum.parse_spectrum, which knows the grid
+    if kind == "response":
+        return value  # parsed by observer.load_response, which knows the base directory
     raise AssertionError(kind)
 
 
@@ -259,6 +262,22 @@ CAMERA = {
         open_high=True,
     ),
     "exposure": Field("float", 1.0, "multiplies the linear image", "", low=0.0),
+    "response": Field(
+        "response",
+        "CIE 1931",
+        'the channels\' spectral sensitivities: "CIE 1931" (linear sRGB), a camera of '
+        'colour-science ("Nikon 5100 (NPL)", "Sigma SDMerill (NPL)": its raw linear RGB, '
+        'G = 1 for a spectrum of 1), or { file = "sens.csv" } (rows wavelength, r, g, b)',
+    ),
+}
+
+OUTPUT = {
+    "spectral": Field(
+        "bool",
+        False,
+        "write per-bin spectral radiance (.exr in the spectral OpenEXR layout, or .npy with "
+        "X.wavelengths.npy) instead of colour; docs/spectral-output.md",
+    ),
 }
 
 AMBIENT = {
@@ -491,6 +510,7 @@ SECTIONS: dict[str, dict[str, Field]] = {
     "render": RENDER,
     "camera": CAMERA,
     "ambient": AMBIENT,
+    "output": OUTPUT,
 }
 NAMED_SECTIONS: dict[str, dict[str, Field]] = {
     "lights": LIGHT,
