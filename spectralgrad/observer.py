@@ -300,9 +300,11 @@ def read_response_csv(path, where: str) -> tuple[np.ndarray, np.ndarray]:
         except ValueError:
             if not rows and number == _first_line(text):
                 continue  # a header
-            raise ConfigError(f"{name}:{number}", "expected numbers", line) from None
+            raise ConfigError(where, f"{name}:{number}: expected numbers", line) from None
         if len(values) != 4:
-            raise ConfigError(f"{name}:{number}", "expected 4 columns: wavelength, r, g, b", line)
+            raise ConfigError(
+                where, f"{name}:{number}: expected 4 columns: wavelength, r, g, b", line
+            )
         rows.append(values)
     if len(rows) < 2:
         raise ConfigError(
