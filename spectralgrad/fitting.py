@@ -65,6 +65,8 @@ __all__ = [
     "fit",
     "load_fit_config",
     "read_target_image",
+    "read_target",
+    "check_target_wavelengths",
     "write_report",
     "draw_report",
 ]
@@ -676,8 +678,11 @@ def _target_images(targets, scenes, layout, noise: Noise | None):
                 image = image + rng.normal(0.0, sigma, image.shape)
         else:
             image = np.asarray(t.image, np.float64)
-            if image.ndim != 3 or image.shape[-1] != 3:
-                raise ConfigError(f"target '{name}'", "expected an (H, W, 3) image", image.shape)
+            channels = scene.data["xyz_to_rgb"].shape[0]  # 3, or one per bin (spectral)
+            if image.ndim != 3 or image.shape[-1] != channels:
+                raise ConfigError(
+                    f"target '{name}'", f"expected an (H, W, {channels}) image", image.shape
+                )
             if image.shape[:2] != (s.height, s.width):
                 raise ConfigError(
                     f"target '{name}'",
@@ -986,12 +991,18 @@ def _report_images(names, scenes, images, layout, x) -> dict[str, dict[str, np.n
     for name, scene, image in zip(names, scenes, images):
         p0 = _set_free(scene.params, layout.slots, jnp.asarray(layout.initial))
         p1 = _set_free(scene.params, layout.slots, jnp.asarray(x))
-        out[name] = {
-            "target": np.asarray(image, np.float32),
-            "initial": np.asarray(render_uncached(scene, p0), np.float32),
-            "fitted": np.asarray(render_uncached(scene, p1), np.float32),
-        }
+        views = {"target": image, "initial": render_uncached(scene, p0)}
+        views["fitted"] = render_uncached(scene, p1)
+        out[name] = {k: np.asarray(_displayed(scene, v), np.float32) for k, v in views.items()}
     return out
+
+
+def _displayed(scene: Scene, image) -> np.ndarray:
+    """A target or render as the report shows it: spectral images in linear sRGB."""
+    image = np.asarray(image, np.float64)
+    if not scene.config["output"]["spectral"]:
+        return image
+    return observer.spectral_to_output(image, observer.CIE_1931_RESPONSE, scene.structure.grid)
 
 
 # --------------------------------------------------------------------------- fit configs
@@ -1032,6 +1043,54 @@ def read_target_image(path: pathlib.Path, where: str) -> np.ndarray:
     if image.ndim != 3 or image.shape[-1] not in (3, 4):
         raise ConfigError(where, "expected an (H, W, 3) image", list(image.shape))
     return image[..., :3]
+
+
+def read_target(path: pathlib.Path, where: str) -> tuple[np.ndarray, np.ndarray | None]:
+    """A target image and, for a spectral one, its wavelengths (nm).
+
+    A spectral image is an `.exr` with emissive `S0.<wavelength>nm` channels
+    (the spectral OpenEXR layout) or an `.npy` with `X.wavelengths.npy` beside
+    it (`io.write_spectral_image`); anything else is a colour image
+    (`read_target_image`): linear sRGB, or a camera's raw RGB when the
+    target's scene names its `camera.response`.
+    """
+    if path.suffix.lower() in io.SPECTRAL_FORMATS and path.is_file():
+        found = io.read_spectral_image(path, where)
+        if found is not None:
+            return found
+        if path.suffix.lower() == ".npy":
+            image = np.load(path, allow_pickle=False)
+            if image.ndim == 3 and image.shape[-1] not in (3, 4):
+                raise ConfigError(
+                    where,
+                    f"{path.name} has {image.shape[-1]} channels: a colour image has 3, a "
+                    f"spectral one needs its wavelengths in {io.wavelengths_path(path).name}",
+                    list(image.shape),
+                )
+    return read_target_image(path, where), None
+
+
+def check_target_wavelengths(wavelengths, scene: Scene, where: str, name: str) -> None:
+    """A spectral target's wavelengths must be the bin centres of its scene's grid.
+
+    Bin values are bin averages; averages over other bins cannot be had from
+    them without knowing the spectrum inside each bin, so a spectral target is
+    never resampled: it is rendered (or measured) on the fit's bins.
+    """
+    grid = scene.structure.grid
+    centres = grid.centres
+    wavelengths = np.asarray(wavelengths, np.float64)
+    if wavelengths.shape == centres.shape and np.allclose(wavelengths, centres, rtol=0, atol=1e-4):
+        return
+    have = f"{wavelengths.size} wavelengths"
+    if wavelengths.size:
+        have += f" ({wavelengths[0]:g}-{wavelengths[-1]:g} nm)"
+    raise ConfigError(
+        where,
+        f"{name} has {have} but the fit's scene has {grid.bins} bins with centres "
+        f"{centres[0]:g}-{centres[-1]:g} nm; a spectral target is compared bin by bin, so "
+        "render it on the same [wavelengths] (start, end, bins)",
+    )
 
 
 @dataclasses.dataclass
@@ -1175,7 +1234,17 @@ def load_fit_config(source, scene_overrides: Sequence[tuple[str, Any]] = ()) -> 
         if "image" in t:
             if not isinstance(t["image"], str):
                 raise ConfigError(f"{where}.image", "expected an image path", t["image"])
-            image = read_target_image(base_dir / t["image"], f"{where}.image")
+            image, spectral = read_target(base_dir / t["image"], f"{where}.image")
+            if spectral is not None:  # compared bin by bin: the scene renders spectra
+                scene = load(common + flatten_overrides(over) + [("output.spectral", True)])
+                check_target_wavelengths(spectral, scene, f"{where}.image", t["image"])
+            elif scene.config["output"]["spectral"]:
+                raise ConfigError(
+                    f"{where}.image",
+                    f"{t['image']} is not a spectral image, but the target's scene sets "
+                    "output.spectral (an .exr with S0.<wavelength>nm channels, or an .npy "
+                    "with X.wavelengths.npy beside it)",
+                )
             s = scene.structure
             if image.shape[:2] != (s.height, s.width):
                 raise ConfigError(
