@@ -28,8 +28,9 @@ __all__ = ["Lightmap", "light_factors", "compute_lightmap"]
 class Lightmap(NamedTuple):
     """Lit textures.
 
-    - `xyz`: (X, 3) the colour each texel reflects (ambient + diffuse, plus any
-      splatted beam light).
+    - `xyz`: (X, C) the colour each texel reflects (ambient + diffuse, plus any
+      splatted beam light): C = 3 response channels (XYZ for CIE 1931), or one
+      per bin for spectral output (`observer.render_matrices`).
     - `visibility`: (X, L) the fraction of each light that reaches the texel.
     - `planar`: optional (3 + L, X) copy of both, channel-major, the colour in
       linear sRGB (see `table`).

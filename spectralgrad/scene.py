@@ -710,6 +710,17 @@ def _object_texel_lines(scene: Scene) -> list[str]:
     return lines
 
 
+def _channels_line(scene: Scene) -> str:
+    """What the image's channels hold: spectra per bin, or a response's RGB."""
+    if scene.config["output"]["spectral"]:
+        return f"channels: {scene.structure.grid.bins}, spectral radiance per bin"
+    response = scene.config["camera"]["response"]
+    if response == observer.CIE_1931:
+        return "channels: linear sRGB (CIE 1931 observer)"
+    name = response if isinstance(response, str) else response.get("file")
+    return f"channels: raw linear RGB of camera response {name}"
+
+
 def describe(scene: Scene) -> str:
     """The scene's structure as text (what `spectralgrad info` prints)."""
     s = scene.structure
@@ -729,6 +740,7 @@ def describe(scene: Scene) -> str:
         ),
         f"materials: {len(s.material_names)} ({', '.join(s.material_names)})",
         f"image: {s.width}x{s.height}, supersampling {s.supersampling}, {s.dtype}",
+        _channels_line(scene),
         "ray queries: "
         + (
             f"cluster culling ({accel.CLUSTER_SIZE} triangles per cluster)"

@@ -13,7 +13,7 @@ from spectralgrad import observer
 from spectralgrad.cli import main
 from spectralgrad.errors import ConfigError
 from spectralgrad.renderer import render
-from spectralgrad.scene import load_scene
+from spectralgrad.scene import describe, load_scene
 from tests.helpers import plane_scene
 
 with warnings.catch_warnings():
@@ -69,6 +69,7 @@ def test_grey_card_under_d65_through_the_nikon_5100_matches_colour_science():
     np.testing.assert_allclose(raw, np.broadcast_to(expected, raw.shape), rtol=2e-4)
     # raw RGB: the camera's channels, with no XYZ -> sRGB matrix
     np.testing.assert_array_equal(np.asarray(scene.data["xyz_to_rgb"]), np.eye(3))
+    assert f"channels: raw linear RGB of camera response {NIKON}" in describe(scene)
 
 
 def test_sensitivities_from_a_csv_file(tmp_path):

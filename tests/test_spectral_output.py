@@ -10,7 +10,7 @@ import pytest
 from spectralgrad import io, observer
 from spectralgrad.cli import main
 from spectralgrad.renderer import render
-from spectralgrad.scene import load_scene, set_by_path
+from spectralgrad.scene import describe, load_scene, set_by_path
 from tests.helpers import plane_scene
 from tests.test_dispersion import _beam_scene
 
@@ -143,6 +143,7 @@ def test_exr_follows_the_spectral_layout(small_spectral, tmp_path):
 
 def test_npy_round_trip(small_spectral, tmp_path):
     scene, image = small_spectral
+    assert "channels: 16, spectral radiance per bin" in describe(scene)
     centres = scene.structure.grid.centres
     io.write_spectral_image(tmp_path / "s.npy", image, centres)
     assert np.load(tmp_path / "s.npy").shape == (4, 6, 16)
