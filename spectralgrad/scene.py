@@ -553,6 +553,9 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
     accelerate = r["acceleration"] == "clusters" or (
         r["acceleration"] == "auto" and len(world_tris) >= accel.ACCELERATE_ABOVE
     )
+    # The observer or camera (3, N) and its output matrix; spectral output: identities.
+    response = observer.load_response(cfg["camera"]["response"], base_dir)
+    fold_matrix, to_output = observer.render_matrices(response, grid, cfg["output"]["spectral"])
     tri_object = np.concatenate([np.full(b - a, k) for k, (a, b) in enumerate(slices)])
     surface = geometry.surface_ids(
         local_tris, tri_object * len(material_index) + np.asarray(tri_material)
@@ -567,9 +570,9 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
         "offset": layout.offset.astype(np.int32),
         "texel_tri": layout.texel_tri.astype(np.int32),
         "texel_st": np.stack([layout.texel_s, layout.texel_t], axis=-1).astype(dtype),
-        "cmf": observer.cmf_matrix(grid).astype(dtype),
+        "cmf": fold_matrix.astype(dtype),
         "edges": grid.edges.astype(dtype),
-        "xyz_to_rgb": np.asarray(observer.XYZ_TO_LINEAR_SRGB, dtype),
+        "xyz_to_rgb": np.asarray(to_output, dtype),
     }
     if accelerate:
         data["clusters"] = accel.build_clusters(world_tris)
@@ -725,6 +728,17 @@ def _object_texel_lines(scene: Scene) -> list[str]:
     return lines
 
 
+def _channels_line(scene: Scene) -> str:
+    """What the image's channels hold: spectra per bin, or a response's RGB."""
+    if scene.config["output"]["spectral"]:
+        return f"channels: {scene.structure.grid.bins}, spectral radiance per bin"
+    response = scene.config["camera"]["response"]
+    if response == observer.CIE_1931:
+        return "channels: linear sRGB (CIE 1931 observer)"
+    name = response if isinstance(response, str) else response.get("file")
+    return f"channels: raw linear RGB of camera response {name}"
+
+
 def describe(scene: Scene) -> str:
     """The scene's structure as text (what `spectralgrad info` prints)."""
     s = scene.structure
@@ -744,6 +758,7 @@ def describe(scene: Scene) -> str:
         ),
         f"materials: {len(s.material_names)} ({', '.join(s.material_names)})",
         f"image: {s.width}x{s.height}, supersampling {s.supersampling}, {s.dtype}",
+        _channels_line(scene),
         "ray queries: "
         + (
             f"cluster culling ({accel.CLUSTER_SIZE} triangles per cluster)"
