@@ -5,6 +5,9 @@ The public API:
 - `load_scene(path_or_dict, overrides=None)` -> `Scene` (structure, data, params);
 - `render(scene, params=None)` -> (H, W, 3) linear sRGB;
 - `replace(params, "dotted.path", value)` -> new params;
+- `light_scene(scene, params)` -> lit textures; `render_camera(scene, params, lit)`
+  -> the camera pass over them (the two passes a frame is made of);
+- `view(scene)` -> serves the scene to a browser (`spectralgrad.view`);
 - `make_renderer(scene)` -> a jit-compiled `params -> image`;
 - `trace_paths(scene)` -> every beam ray's events (what `spectralgrad trace` writes);
 - `ConfigError`, raised for every problem with the input;
@@ -24,10 +27,18 @@ from .fitting import (
     load_fit_config,
     write_report,
 )
-from .renderer import lightmap_pass, make_renderer, render, render_image
+from .renderer import (
+    light_scene,
+    lightmap_pass,
+    make_renderer,
+    render,
+    render_camera,
+    render_image,
+)
 from .scene import Scene, Structure, describe, get_by_path, load_scene, replace
 from .spectrum import WavelengthGrid
 from .trace import trace_paths
+from .view import view  # the function: `spectralgrad.view` is it, not the subpackage
 
 __all__ = [
     "ConfigError",
@@ -45,13 +56,16 @@ __all__ = [
     "WavelengthGrid",
     "describe",
     "get_by_path",
+    "light_scene",
     "lightmap_pass",
     "load_scene",
     "make_renderer",
     "render",
+    "render_camera",
     "render_image",
     "replace",
     "trace_paths",
+    "view",
 ]
 
 __version__ = "0.1.0"

@@ -21,7 +21,15 @@ from .lightmap import Lightmap, compute_lightmap
 from .materials import evaluate_spectra, fold
 from .world import build_world
 
-__all__ = ["render", "render_image", "lightmap_pass", "camera_only", "make_renderer"]
+__all__ = [
+    "render",
+    "render_image",
+    "lightmap_pass",
+    "camera_only",
+    "make_renderer",
+    "light_scene",
+    "render_camera",
+]
 
 
 def _prepare(structure, data, params):
@@ -127,3 +135,52 @@ def render_uncached(scene, params=None):
     if not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(params)):
         check_dark_bins(scene.structure, params)
     return _render_jit(scene.structure, scene.data, params)
+
+
+def light_scene(scene, params=None) -> Lightmap:
+    """Run the lightmap pass (and the beam pass, when the scene has beams).
+
+    The first of the two passes a frame is made of: every parameter except the
+    camera's decides the lit textures. Compiled once per scene structure;
+    changing a value never recompiles. (Named so as not to hide the `lightmap`
+    and `camera` modules of the package.)
+
+    **Arguments:**
+
+    - `scene`: a `Scene` from `load_scene`.
+    - `params`: a parameter pytree like `scene.params` (default: `scene.params`).
+
+    **Returns:**
+
+    The lit textures (`Lightmap`), for `render_camera`.
+
+    **Raises:**
+
+    `ConfigError` when a beam's spectrum would light a bin it does not trace.
+    """
+    params = scene.params if params is None else params
+    check_dark_bins(scene.structure, params)
+    return _lightmap_jit(scene.structure, scene.data, params)
+
+
+def render_camera(scene, params=None, lit: Lightmap | None = None):
+    """Run the camera pass over lit textures: the image seen from `params["camera"]`.
+
+    `render_camera(scene, params, light_scene(scene, params))` equals
+    `render(scene, params)`. The image size is the scene structure's: another
+    size is another structure (and one more compile).
+
+    **Arguments:**
+
+    - `scene`: a `Scene`.
+    - `params`: a parameter pytree (default: `scene.params`).
+    - `lit`: lit textures from `light_scene` (default: computed from `params`).
+
+    **Returns:**
+
+    A JAX array of shape (height, width, 3), linear sRGB.
+    """
+    params = scene.params if params is None else params
+    if lit is None:
+        lit = light_scene(scene, params)
+    return _camera_jit(scene.structure, scene.data, params, lit)
