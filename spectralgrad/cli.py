@@ -4,6 +4,7 @@
     spectralgrad info CONFIG [--set KEY=VALUE ...]
     spectralgrad trace CONFIG -o paths.json [--set KEY=VALUE ...]
     spectralgrad fit FIT_CONFIG -o DIR [--set KEY=VALUE ...] [--solver NAME] [--max-steps N]
+    spectralgrad view CONFIG [--set KEY=VALUE ...] [--host 127.0.0.1] [--port 8080]
 
 Every problem with the input prints one line naming the key or file and the
 value, and exits with code 2. Outputs are written atomically.
@@ -54,6 +55,18 @@ def _parser() -> argparse.ArgumentParser:
     f.add_argument("-o", "--output", required=True, help="output directory (result.json, fit.png)")
     f.add_argument("--solver", help="override the fit config's solver.name")
     f.add_argument("--max-steps", type=int, help="override the fit config's solver.max_steps")
+    v = sub.add_parser("view", help="serve the scene to a browser: orbit, zoom, parameter panel")
+    common(v)
+    v.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to listen on (default 127.0.0.1, this machine only; 0.0.0.0 serves "
+        "every network the machine is on, to anyone who can reach it)",
+    )
+    v.add_argument(
+        "--port", type=int, default=8080, help="port (default 8080; the next free one if taken)"
+    )
+    v.add_argument("--out", default="out/view", help="where the save button writes (out/view)")
     return p
 
 
@@ -122,6 +135,17 @@ def _fit(args) -> int:
     return run_fit(args, _overrides(args))
 
 
+def _view(args) -> int:
+    from .scene import load_scene
+    from .view import view
+
+    if not 0 <= args.port <= 65535:
+        raise ConfigError("--port", "must be in 0..65535", args.port)
+    scene = load_scene(args.config, _overrides(args))
+    view(scene, args.host, args.port, out_dir=args.out, log=lambda m: print(m, flush=True))
+    return 0
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     from .cache import enable_compilation_cache
@@ -134,6 +158,8 @@ def main(argv=None) -> int:
             return _trace(args)
         if args.command == "fit":
             return _fit(args)
+        if args.command == "view":
+            return _view(args)
         return _info(args)
     except ConfigError as e:
         print(f"spectralgrad: error: {e}", file=sys.stderr)

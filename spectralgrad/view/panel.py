@@ -129,7 +129,7 @@ def _step(low: float, high: float) -> float:
     span = high - low
     if not (span > 0 and math.isfinite(span)):
         return 1e-3
-    return float(10 ** math.floor(math.log10(span / 1000)))
+    return float(10 ** math.floor(math.log10(span / 200)))  # 200 to 2000 steps: keys move it
 
 
 def _label(path: str, index: int | None) -> str:

@@ -127,7 +127,11 @@ class Session:
         s = self.viewer.scene.structure
         for name, model in zip(s.material_names, s.optics.index_models):
             if model is not None:
-                entry = {k: np.asarray(v) for k, v in params["materials"][name].items()}
+                entry = {
+                    k: np.asarray(v)
+                    for k, v in params["materials"][name].items()
+                    if not isinstance(v, dict)
+                }
                 dielectric.check_index(model, entry, f"materials.{name}", s.grid.edges)
 
     def frame(self, state: dict, still: bool) -> None:
@@ -150,9 +154,12 @@ class Session:
         scam, crop = vcam.scene_camera(cam, w, h)
         for k in ("position", "look_at", "up", "fov"):
             params = replace(params, f"camera.{k}", scam[k])
-        full = np.asarray(render_camera(sized, params, self.lit))
-        linear = full[crop.y0 : crop.y0 + crop.height, crop.x0 : crop.x0 + crop.width]
-        image = observer.to_uint8(linear)
+        full = render_camera(sized, params, self.lit)
+        rows, cols = slice(crop.y0, crop.y0 + crop.height), slice(crop.x0, crop.x0 + crop.width)
+        # Encoded at the render's size (compiled at warm-up), then cropped: a crop's
+        # shape changes with the window's, and an eager op on a new shape compiles.
+        image = observer.to_uint8(full)[rows, cols]
+        linear = np.asarray(full)[rows, cols]
         self.camera_frames += 1
         if self.client is not None:
             quality = JPEG_STILL if still else JPEG_MOVING
@@ -240,6 +247,7 @@ class Viewer:
         self.initial = {
             c.path: np.asarray(_get(scene.params, c.path), np.float64) for c in self.controls
         }
+        self.curves = _curves(scene, scene.params)  # here: viser's threads never call JAX
         self.sessions: dict[int, Session] = {}
         self.server = None
         self._lock = threading.Lock()
@@ -249,7 +257,7 @@ class Viewer:
         t0 = time.perf_counter()
         lit = light_scene(self.scene, self.scene.params)
         for sized in self.scenes.values():
-            render_camera(sized, self.scene.params, lit).block_until_ready()
+            observer.to_uint8(render_camera(sized, self.scene.params, lit))
         return time.perf_counter() - t0
 
     # ---------------------------------------------------------------- server
@@ -345,9 +353,9 @@ class Viewer:
         gui = session.client.gui
         folder = gui.add_folder("plots", expand_by_default=False)
         grid = self.scene.structure.grid
-        x = np.asarray(grid.centres if hasattr(grid, "centres") else _centres(grid), np.float64)
+        x = _centres(grid)
         with folder:
-            for where, y in _curves(self.scene, self.scene.params).items():
+            for where, y in self.curves.items():
                 session.plots[where] = gui.add_uplot(
                     data=(x, y),
                     series=({"label": "nm"}, {"label": where, "stroke": "#e8590c", "width": 2}),
@@ -386,7 +394,11 @@ def _curves(scene: Scene, params) -> dict[str, np.ndarray]:
             out[where] = np.asarray(evaluate_spectrum(spec, get, edges), np.float64)
     for name, model in zip(s.material_names, s.optics.index_models):
         if model is not None:
-            entry = {k: np.asarray(v, np.float64) for k, v in params["materials"][name].items()}
+            entry = {
+                k: np.asarray(v, np.float64)
+                for k, v in params["materials"][name].items()
+                if not isinstance(v, dict)
+            }
             n = dielectric.index_of_refraction(model, entry, x)
             out[f"materials.{name} n(λ)"] = np.asarray(n, np.float64)
     for name in s.fluorescent_materials:
@@ -428,7 +440,11 @@ def _start_viser(viser, host: str, port: int):
                     s.bind((host, candidate))
                 except OSError:
                     continue
-        return viser.ViserServer(host=host, port=candidate, verbose=False)
+        import contextlib
+        import io
+
+        with contextlib.redirect_stdout(io.StringIO()):  # viser's banner: the URL is ours
+            return viser.ViserServer(host=host, port=candidate, verbose=False)
     raise ConfigError("--port", f"ports {port} to {port + 19} are all in use", port)
 
 

@@ -1,0 +1,154 @@
+"""The viewer end to end in a real browser: Debian's chromium driven by playwright.
+
+Skips where there is no chromium (`apt-get install chromium`; `.ci/run` installs
+it). One browser and one viewer for the whole module; the scene is the prism at
+64 x 48 pixels, the size `test_view.py` compiles too.
+"""
+
+import time
+
+import numpy as np
+import pytest
+
+import spectralgrad as sg
+from spectralgrad.view import browser
+
+pytest.importorskip("playwright", reason="pip install playwright (requirements.lock)")
+if browser.chromium_path() is None:
+    pytest.skip(
+        "no chromium: apt-get install chromium (never `playwright install`)",
+        allow_module_level=True,
+    )
+
+SMALL = [("render.width", 64), ("render.height", 48), ("beams.sun.rays", 32)]
+
+
+def _wait(predicate, timeout=60.0, what="condition"):
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        value = predicate()
+        if value is not None and value is not False:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    from spectralgrad.view.server import view
+
+    scene = sg.load_scene("configs/prism.toml", SMALL)
+    out = tmp_path_factory.mktemp("view")
+    viewer = view(scene, port=0, out_dir=out, block=False, log=lambda m: None)
+    url = f"http://127.0.0.1:{viewer.server.get_port()}"
+    try:
+        with browser.open_page(url, 800, 500) as page:
+            session = _wait(lambda: next(iter(viewer.sessions.values()), None), what="a session")
+            yield viewer, session, page
+    finally:
+        viewer.stop()
+
+
+def _still(session, after: float):
+    """The first still frame sent after `after` (perf_counter)."""
+    return _wait(
+        lambda: (
+            session.last
+            if session.last is not None
+            and session.last.kind == "still"
+            and session.sent
+            and session.sent[-1][0] > after
+            and session.sent[-1][1] == "still"
+            else None
+        ),
+        what="a still frame",
+    )
+
+
+def _page_shows(page, image):
+    """The newest image the page loaded becomes the frame the server sent (JPEG, q 95)."""
+
+    def shows():
+        _, shown = browser.shown_images(page)
+        newest = shown[-1] if shown else None
+        return (
+            newest is not None
+            and newest.shape == image.shape
+            and np.abs(newest.astype(int) - image.astype(int)).mean() < 3
+        )
+
+    _wait(shows, timeout=20, what="the page to show the frame the server sent")
+
+
+def _slider(page, label):
+    """The slider of the panel row labelled `label` (viser: `<label for=ID>`)."""
+    target = page.locator("label", has_text=label).first.get_attribute("for")
+    return page.locator(f"[id='{target}'] [role=slider]")
+
+
+def test_first_frame_then_a_drag_renders_a_new_camera(live):
+    viewer, session, page = live
+    first = _still(session, 0.0)
+    assert first.image.shape == (40, 64, 3)  # 64 x 48 cropped to the page's 800 x 500
+    _page_shows(page, first.image)
+    before_cam, t0 = first.camera, time.perf_counter()
+    moving_before = sum(1 for _, kind, _ in session.sent if kind == "moving")
+    page.mouse.move(200, 250)
+    page.mouse.down()
+    page.mouse.move(280, 230, steps=8)
+    page.mouse.up()
+    last = _still(session, t0)
+    assert np.linalg.norm(np.subtract(last.camera.position, before_cam.position)) > 0.1
+    assert sum(1 for _, kind, _ in session.sent if kind == "moving") > moving_before
+    _page_shows(page, last.image)
+
+
+def test_keyboard_on_the_index_coefficient_moves_the_rainbow(live):
+    viewer, session, page = live
+    page.get_by_text("materials.glass", exact=True).click()
+    slider = _slider(page, "index_coefficient")
+    _still(session, 0.0)
+    relights, t0 = session.relights, time.perf_counter()
+    slider.focus()
+    assert float(slider.get_attribute("aria-valuenow")) == pytest.approx(0.5)
+    for _ in range(25):
+        page.keyboard.press("ArrowRight")
+    after = _wait(
+        lambda: (
+            session.last
+            if session.relights > relights
+            and session.last.kind == "still"
+            and session.sent[-1][0] > t0
+            and float(session.last.params["materials"]["glass"]["index_coefficient"]) > 0.7
+            else None
+        ),
+        what="the relit still frame",
+    )
+    k = float(after.params["materials"]["glass"]["index_coefficient"])
+    assert k == pytest.approx(0.75, abs=1e-6)  # 25 steps of 0.01 from 0.5
+    assert float(slider.get_attribute("aria-valuenow")) == pytest.approx(k)
+    # viser's keyboard camera controls also take the arrow keys, so the camera may
+    # have moved too: compare with the old index coefficient seen from the new camera.
+    old = sg.replace(after.params, "materials.glass.index_coefficient", 0.5)
+    c = after.crop
+    unchanged = np.asarray(sg.render(viewer.scene, old))[
+        c.y0 : c.y0 + c.height, c.x0 : c.x0 + c.width
+    ]
+    assert np.abs(after.linear - unchanged).max() > 0.02
+    _page_shows(page, after.image)
+
+
+def test_the_saved_config_reproduces_the_last_frame(live, tmp_path):
+    from spectralgrad import cli
+
+    viewer, session, page = live
+    n = len(session.saved)
+    page.get_by_text("Save image and config", exact=True).click()
+    _wait(lambda: len(session.saved) >= n + 2, what="the saved files")
+    png, toml = session.saved[-2:]
+    out = tmp_path / "again.npy"
+    assert cli.main(["render", str(toml), "-o", str(out), "--quiet"]) == 0
+    again, c = np.load(out), session.last.crop
+    np.testing.assert_array_equal(
+        again[c.y0 : c.y0 + c.height, c.x0 : c.x0 + c.width], session.last.linear
+    )
