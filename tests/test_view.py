@@ -2,8 +2,6 @@
 
 import math
 import socket
-import subprocess
-import sys
 import threading
 import time
 
@@ -323,19 +321,28 @@ def test_view_bad_input_exits_2_with_one_line_before_serving(args, message, caps
     assert len(lines) == 1 and message in lines[0] and "viewer at" not in out
 
 
-def test_ctrl_c_exits_130_without_a_traceback():
+def test_ctrl_c_exits_130_without_a_traceback(prism_viewer, monkeypatch, capsys):
+    """A SIGINT while serving stops the server: exit 130, one line, no traceback.
+    (In-process, on the prism the fixture compiled: the warm-up is then instant.)"""
     import signal
 
-    p = subprocess.Popen(
-        [sys.executable, "-m", "spectralgrad.cli", "view", "configs/prism.toml", "--port", "0"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        assert "warming up" in p.stdout.readline()  # Ctrl-C while it compiles
-        p.send_signal(signal.SIGINT)
-        out, err = p.communicate(timeout=60)
-    finally:
-        p.kill()
-    assert p.returncode == 130 and "Traceback" not in err and "interrupted" in err
+    from spectralgrad import cli
+    from spectralgrad.view import server
+
+    real_sleep = time.sleep
+    started = []
+
+    def sleep(seconds):
+        if seconds >= 3600:  # the serving loop: Ctrl-C arrives
+            started.append(True)
+            signal.raise_signal(signal.SIGINT)
+        real_sleep(min(seconds, 1))
+
+    monkeypatch.setattr(server.time, "sleep", sleep)
+    args = ["view", "configs/prism.toml", "--port", "0"]
+    for key, value in SMALL + [("beams.sun.rays", 32)]:
+        args += ["--set", f"{key}={value}"]
+    assert cli.main(args) == 130
+    out, err = capsys.readouterr()
+    assert started and "viewer at http://127.0.0.1:" in out
+    assert err.strip() == "spectralgrad: interrupted"

@@ -152,3 +152,21 @@ def test_the_saved_config_reproduces_the_last_frame(live, tmp_path):
     np.testing.assert_array_equal(
         again[c.y0 : c.y0 + c.height, c.x0 : c.x0 + c.width], session.last.linear
     )
+
+
+def test_bench_viewer_smoke(capsys):
+    """experiments/bench_viewer.py runs and reports no compile after the warm-up."""
+    import importlib.util
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parents[1] / "experiments" / "bench_viewer.py"
+    spec = importlib.util.spec_from_file_location("bench_viewer", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    args = ["configs/prism.toml", "--moves", "3", "--slider-moves", "1"]
+    for key, value in SMALL:
+        args += ["--set", f"{key}={value}"]
+    (row,) = module.main(args)
+    assert len(row["camera_move_ms"]) == 3 and len(row["relight_ms"]) == 1
+    assert row["compiles_after_warm_up"] == []
+    assert "| configs/prism.toml |" in capsys.readouterr().out

@@ -12,7 +12,7 @@ import pathlib
 import shutil
 import tempfile
 
-__all__ = ["CHROMIUM", "FLAGS", "chromium_path", "open_page", "shown_images"]
+__all__ = ["CHROMIUM", "FLAGS", "chromium_path", "open_page", "shown_images", "arrivals"]
 
 CHROMIUM = "/usr/bin/chromium"
 FLAGS = [
@@ -42,12 +42,13 @@ URL.createObjectURL = function (obj) {
   const url = sgCreate.call(URL, obj);
   if (obj instanceof Blob && obj.type.startsWith("image/")) {
     const n = ++window.__sgImageCount;
+    (window.__sgArrivals = window.__sgArrivals || []).push(Date.now() / 1000);
     obj.arrayBuffer().then((buf) => {
       const bytes = new Uint8Array(buf);
       let text = "";
       for (let i = 0; i < bytes.length; i += 8192)
         text += String.fromCharCode.apply(null, bytes.subarray(i, i + 8192));
-      window.__sgImages.push({ n: n, t: performance.now(), b64: btoa(text) });
+      window.__sgImages.push({ n: n, wall: Date.now() / 1000, b64: btoa(text) });
       if (window.__sgImages.length > 8) window.__sgImages.shift();
     });
   }
@@ -88,6 +89,11 @@ def open_page(url: str, width: int = 800, height: int = 600, timeout_ms: int = 6
                 context.close()
     finally:
         shutil.rmtree(profile, ignore_errors=True)
+
+
+def arrivals(page) -> list[float]:
+    """Wall-clock times (s, `Date.now()`) at which the page turned each image into a texture URL."""
+    return page.evaluate("window.__sgArrivals || []")
 
 
 def shown_images(page) -> tuple[int, list]:

@@ -94,6 +94,8 @@ class Session:
         self.relights = 0
         self.camera_frames = 0
         self.sent: list[tuple[float, str, tuple[int, int]]] = []  # (time, kind, size)
+        # (wall-clock start, wall-clock end after the send was queued, kind, relit)
+        self.timings: list[tuple[float, float, str, bool]] = []
         self.saved: list[pathlib.Path] = []
         self.error = ""
         self.handles: dict[tuple[str, int | None], Any] = {}
@@ -135,7 +137,8 @@ class Session:
                 dielectric.check_index(model, entry, f"materials.{name}", s.grid.edges)
 
     def frame(self, state: dict, still: bool) -> None:
-        t0 = time.perf_counter()
+        t0, wall0 = time.perf_counter(), time.time()
+        relit = False
         overrides = state.get("params", {})
         key = tuple(sorted((p, np.asarray(v).tobytes()) for p, v in overrides.items()))
         params = self.params_of(overrides)
@@ -145,6 +148,7 @@ class Session:
             lit.xyz.block_until_ready()
             self.lit, self.lit_key = lit, key
             self.relights += 1
+            relit = True
             self.relight_ms = (time.perf_counter() - t0) * 1000
             self.viewer.update_plots(self, params)
         kind = "still" if still else "moving"
@@ -167,6 +171,7 @@ class Session:
         self.last = Frame(image, linear, params, crop, kind, cam)
         self.frame_ms = (time.perf_counter() - t0) * 1000
         self.sent.append((time.perf_counter(), kind, (crop.width, crop.height)))
+        self.timings.append((wall0, time.time(), kind, relit))
         self.error = ""
         self.show_status()
 
@@ -275,7 +280,11 @@ class Viewer:
         for session in list(self.sessions.values()):
             session.worker.stop()
         if self.server is not None:
-            self.server.stop()
+            import contextlib
+            import io
+
+            with contextlib.redirect_stdout(io.StringIO()):  # viser's "Server stopped"
+                self.server.stop()
 
     def _connect(self, client) -> None:
         session = Session(self, client)

@@ -1,0 +1,188 @@
+"""The viewer's latencies in a real browser, and the compiles after its warm-up.
+
+    .venv/bin/python experiments/bench_viewer.py configs/room.toml configs/prism.toml
+
+Per scene: starts the viewer (warm-up compiles), opens it in headless Chromium
+(800 x 600, the aspect of a 640 x 480 render), then
+
+- a scripted drag: camera poses posted one after another, as viser's callback
+  posts them; each latency runs from the post to the moment the page turns the
+  frame into a texture URL (render + encode + send + decode);
+- the still frame: from the start of the full-size render (`STILL_AFTER`
+  seconds after the last move) to its arrival;
+- slider moves: the prism's index coefficient (or the first light's intensity)
+  changed as the panel's callback changes it, post to arrival (relight + camera
+  pass + encode + send);
+- compiles: `jax_log_compiles` records counted from the end of the warm-up to
+  the end of the drag and the slider moves (the goal is none).
+
+Wall-clock times on this machine; other work may share it (say so with them).
+Needs pip `playwright` and Debian's chromium.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import statistics
+import time
+
+
+class _Compiles(logging.Handler):
+    def __init__(self):
+        super().__init__()
+        self.names = []
+
+    def emit(self, record):
+        msg = record.getMessage()
+        if msg.startswith("Compiling "):
+            self.names.append(msg.split(" with ")[0][len("Compiling ") :])
+
+
+def _wait(predicate, timeout=120.0):
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.002)
+    raise TimeoutError("no frame")
+
+
+def bench(config: str, moves: int, slider_moves: int, overrides=()) -> dict:
+    import jax
+    import numpy as np
+
+    import spectralgrad as sg
+    from spectralgrad.view import browser
+    from spectralgrad.view.server import view
+    from spectralgrad.view.worker import STILL_AFTER
+
+    scene = sg.load_scene(config, list(overrides))
+    t0 = time.perf_counter()
+    viewer = view(scene, port=0, block=False, log=lambda m: None)
+    warm = time.perf_counter() - t0
+    compiles = _Compiles()
+    logging.getLogger("jax").addHandler(compiles)
+    jax.config.update("jax_log_compiles", True)
+    out = {"config": config, "warm_up_s": warm}
+    try:
+        url = f"http://127.0.0.1:{viewer.server.get_port()}"
+        with browser.open_page(url, 800, 600, timeout_ms=120000) as page:
+            session = _wait(lambda: next(iter(viewer.sessions.values()), None))
+            _wait(lambda: session.last is not None and session.last.kind == "still")
+            time.sleep(0.5)
+            cam = session.last.camera
+            centre = np.asarray(cam.look_at)
+            eye = np.asarray(cam.position)
+            from spectralgrad.view.camera import browser_camera
+
+            def pose(angle):
+                rel = eye - centre
+                c, s = math.cos(angle), math.sin(angle)
+                moved = centre + np.array(
+                    [c * rel[0] + s * rel[2], rel[1], -s * rel[0] + c * rel[2]]
+                )
+                wxyz, position = browser_camera(moved, centre, (0.0, 1.0, 0.0))
+                return cam._replace(position=tuple(position), wxyz=tuple(wxyz))
+
+            # Frame i of this tab (session.timings[i]) is image i + offset of the page.
+            offset = len(browser.arrivals(page)) - len(session.timings)
+
+            def arrival_of(i):
+                return _wait(lambda: (a := browser.arrivals(page))[i + offset :] and a[i + offset])
+
+            def frame_after(posted, kind=None):
+                def find():
+                    for i, (start, _, k, _) in enumerate(session.timings):
+                        if start >= posted and (kind is None or k == kind):
+                            return i + 1  # +1: 0 is falsy
+                    return None
+
+                return _wait(find, timeout=STILL_AFTER + 120) - 1
+
+            moving, served = [], []
+            for i in range(moves):
+                posted = time.time()
+                session.set_camera(pose(0.01 * (i + 1)))
+                k = frame_after(posted)
+                moving.append((arrival_of(k) - posted) * 1000)
+                start, end, _, _ = session.timings[k]
+                served.append((end - start) * 1000)
+                time.sleep(0.02)  # a drag's next move; shorter than STILL_AFTER
+            k = frame_after(posted, "still")
+            still = (arrival_of(k) - session.timings[k][0]) * 1000
+
+            relight = []
+            if scene.structure.optics.any_dielectric and "glass" in scene.params["materials"]:
+                path, base, step = "materials.glass.index_coefficient", 0.5, 0.02
+            else:
+                name = next(iter(scene.params["lights"]))
+                path = f"lights.{name}.intensity"
+                base = float(scene.params["lights"][name]["intensity"])
+                step = 0.05 * base
+            for i in range(slider_moves):
+                posted = time.time()
+                session.set_value(path, None, base + step * (i + 1))
+                k = frame_after(posted)
+                assert session.timings[k][3]  # relit
+                relight.append((arrival_of(k) - posted) * 1000)
+                time.sleep(STILL_AFTER + 0.3)  # let the still frame go out too
+            out.update(
+                moving_size=viewer.sizes["moving"][:2],
+                still_size=viewer.sizes["still"][:2],
+                camera_move_ms=moving,
+                camera_move_server_ms=served,
+                still_ms=still,
+                slider=path,
+                relight_ms=relight,
+                compiles_after_warm_up=list(compiles.names),
+            )
+    finally:
+        jax.config.update("jax_log_compiles", False)
+        logging.getLogger("jax").removeHandler(compiles)
+        viewer.stop()
+    return out
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("configs", nargs="*", default=["configs/room.toml", "configs/prism.toml"])
+    p.add_argument("--moves", type=int, default=30)
+    p.add_argument("--slider-moves", type=int, default=8)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--json")
+    args = p.parse_args(argv)
+    from spectralgrad.scene import parse_assignment
+
+    overrides = [parse_assignment(s) for s in args.set]
+    rows = [bench(c, args.moves, args.slider_moves, overrides) for c in args.configs]
+    print(f"date {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}")
+    print(
+        "| scene | warm-up s | moving size | camera move ms (median / p90; server part) "
+        "| still size "
+        "| still frame ms | slider change ms (median / max) | compiles after warm-up |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        mv = sorted(r["camera_move_ms"])
+        p90 = mv[min(len(mv) - 1, int(0.9 * len(mv)))]
+        rl = r["relight_ms"]
+        print(
+            f"| {r['config']} | {r['warm_up_s']:.0f} | {r['moving_size'][0]}x{r['moving_size'][1]} "
+            f"| {statistics.median(mv):.0f} / {p90:.0f}; "
+            f"{statistics.median(r['camera_move_server_ms']):.0f} "
+            f"| {r['still_size'][0]}x{r['still_size'][1]} | {r['still_ms']:.0f} "
+            f"| {statistics.median(rl):.0f} / {max(rl):.0f} ({r['slider']}) "
+            f"| {len(r['compiles_after_warm_up'])} |"
+        )
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump(rows, f, indent=1)
+    return rows
+
+
+if __name__ == "__main__":
+    main()
