@@ -88,11 +88,16 @@ def bench(config: str, moves: int, slider_moves: int, overrides=()) -> dict:
                 wxyz, position = browser_camera(moved, centre, (0.0, 1.0, 0.0))
                 return cam._replace(position=tuple(position), wxyz=tuple(wxyz))
 
-            # Frame i of this tab (session.timings[i]) is image i + offset of the page.
-            offset = len(browser.arrivals(page)) - len(session.timings)
+            # Frame k reaches the page first of the frames sent after its send was
+            # queued (one websocket, in order; each move waits for its frame).
+            def arrival_of(k):
+                end = session.timings[k][1] - 0.002  # Date.now() has 1 ms steps
 
-            def arrival_of(i):
-                return _wait(lambda: (a := browser.arrivals(page))[i + offset :] and a[i + offset])
+                def first():
+                    later = [a for a in browser.arrivals(page) if a >= end]
+                    return min(later) if later else None
+
+                return _wait(first)
 
             def frame_after(posted, kind=None):
                 def find():

@@ -346,3 +346,28 @@ def test_ctrl_c_exits_130_without_a_traceback(prism_viewer, monkeypatch, capsys)
     out, err = capsys.readouterr()
     assert started and "viewer at http://127.0.0.1:" in out
     assert err.strip() == "spectralgrad: interrupted"
+
+
+def test_bench_viewer_smoke(capsys):
+    """experiments/bench_viewer.py runs and reports no compile after the warm-up.
+    (Here, not in test_view_browser.py: that module's browser is open for all of it,
+    and playwright's sync API does not nest.)"""
+    pytest.importorskip("playwright")
+    from spectralgrad.view import browser
+
+    if browser.chromium_path() is None:
+        pytest.skip("no chromium: apt-get install chromium (never `playwright install`)")
+    import importlib.util
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parents[1] / "experiments" / "bench_viewer.py"
+    spec = importlib.util.spec_from_file_location("bench_viewer", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    args = ["configs/prism.toml", "--moves", "3", "--slider-moves", "1"]
+    for key, value in SMALL + [("beams.sun.rays", 32)]:
+        args += ["--set", f"{key}={value}"]
+    (row,) = module.main(args)
+    assert len(row["camera_move_ms"]) == 3 and len(row["relight_ms"]) == 1
+    assert row["compiles_after_warm_up"] == []
+    assert "| configs/prism.toml |" in capsys.readouterr().out

@@ -104,31 +104,33 @@ def test_first_frame_then_a_drag_renders_a_new_camera(live):
 
 
 def test_keyboard_on_the_index_coefficient_moves_the_rainbow(live):
+    """End on the focused slider: the coefficient goes to the slider's top and the
+    next frame's rainbow moved. (viser's keyboard camera controls take the arrow
+    keys even on a slider, so the test uses End, which they leave alone.)"""
     viewer, session, page = live
+    t0 = time.perf_counter()
+    page.get_by_text("Reset to the config", exact=True).click()  # the view with the rainbow
+    _still(session, t0)
     page.get_by_text("materials.glass", exact=True).click()
     slider = _slider(page, "index_coefficient")
-    _still(session, 0.0)
+    assert float(slider.get_attribute("aria-valuenow")) == pytest.approx(0.5)
+    top = float(slider.get_attribute("aria-valuemax"))
     relights, t0 = session.relights, time.perf_counter()
     slider.focus()
-    assert float(slider.get_attribute("aria-valuenow")) == pytest.approx(0.5)
-    for _ in range(25):
-        page.keyboard.press("ArrowRight")
+    page.keyboard.press("End")
     after = _wait(
         lambda: (
             session.last
             if session.relights > relights
             and session.last.kind == "still"
             and session.sent[-1][0] > t0
-            and float(session.last.params["materials"]["glass"]["index_coefficient"]) > 0.7
             else None
         ),
         what="the relit still frame",
     )
     k = float(after.params["materials"]["glass"]["index_coefficient"])
-    assert k == pytest.approx(0.75, abs=1e-6)  # 25 steps of 0.01 from 0.5
+    assert k == pytest.approx(top, abs=1e-6) and top > 1.0
     assert float(slider.get_attribute("aria-valuenow")) == pytest.approx(k)
-    # viser's keyboard camera controls also take the arrow keys, so the camera may
-    # have moved too: compare with the old index coefficient seen from the new camera.
     old = sg.replace(after.params, "materials.glass.index_coefficient", 0.5)
     c = after.crop
     unchanged = np.asarray(sg.render(viewer.scene, old))[
@@ -154,19 +156,27 @@ def test_the_saved_config_reproduces_the_last_frame(live, tmp_path):
     )
 
 
-def test_bench_viewer_smoke(capsys):
-    """experiments/bench_viewer.py runs and reports no compile after the warm-up."""
-    import importlib.util
-    import pathlib
-
-    path = pathlib.Path(__file__).resolve().parents[1] / "experiments" / "bench_viewer.py"
-    spec = importlib.util.spec_from_file_location("bench_viewer", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    args = ["configs/prism.toml", "--moves", "3", "--slider-moves", "1"]
-    for key, value in SMALL:
-        args += ["--set", f"{key}={value}"]
-    (row,) = module.main(args)
-    assert len(row["camera_move_ms"]) == 3 and len(row["relight_ms"]) == 1
-    assert row["compiles_after_warm_up"] == []
-    assert "| configs/prism.toml |" in capsys.readouterr().out
+def test_a_second_tab_gets_its_own_camera_and_worker(live):
+    viewer, session, page = live
+    url = page.url
+    other = page.context.new_page()
+    try:
+        other.goto(url)
+        second = _wait(
+            lambda: next((s for s in viewer.sessions.values() if s is not session), None),
+            what="a second session",
+        )
+        first2 = _still(second, 0.0).camera
+        assert second.worker is not session.worker and second.slot is not session.slot
+        before, t0 = session.last.camera, time.perf_counter()
+        other.mouse.move(300, 250)
+        other.mouse.down()
+        other.mouse.move(200, 260, steps=6)
+        other.mouse.up()
+        moved = _still(second, t0)
+        assert moved.camera.position != first2.position
+        assert session.last.camera == before  # the first tab's camera did not follow
+    finally:
+        other.close()
+    _wait(lambda: len(viewer.sessions) == 1 or None, 20, "the tab's session to end")
+    assert session.worker.is_alive()

@@ -60,7 +60,7 @@ def _owned_elsewhere(path: str) -> bool:
 
 _SPECTRUM_BOUNDS = {  # spectrum parameters (spectrum.py): name -> (low, high)
     "center": (200.0, 2000.0),
-    "width": (0.0, 1000.0),
+    "width": (0.1, 1000.0),  # > 0: a Gaussian's standard deviation
     "temperature": (1.0, 1e5),
     "peak": (None, None),
     "offset": (None, None),
@@ -133,14 +133,15 @@ def _step(low: float, high: float) -> float:
 
 
 def _label(path: str, index: int | None) -> str:
-    name = (
-        path.split(".")[-1]
-        if not path.split(".")[-2:-1] == ["spectrum"]
-        else ("spectrum " + path.split(".")[-1])
-    )
-    if path.split(".")[-2:-1] == ["fluorescence"]:
-        name = path.split(".")[-1]
-    return name if index is None else f"{name} [{'xyz'[index] if index < 3 else index}]"
+    parts = path.split(".")
+    name = parts[-1]
+    if name == "value":  # a constant spectrum: name it by its term (diffuse, specular)
+        name = parts[-2]
+    elif parts[-2] == "spectrum":
+        name = f"spectrum {name}"
+    if index is None:
+        return name
+    return f"{name} [{'xyz'[index]}]" if parts[-2] != "spectrum" else f"{name} [{index}]"
 
 
 def _group(path: str) -> str:

@@ -252,7 +252,10 @@ class Viewer:
         self.initial = {
             c.path: np.asarray(_get(scene.params, c.path), np.float64) for c in self.controls
         }
-        self.curves = _curves(scene, scene.params)  # here: viser's threads never call JAX
+        # Computed here, from the arrays: viser's threads never call JAX.
+        self.curves = _curves(scene, scene.params)
+        self.first_camera = initial_camera(scene, s.width / s.height)
+        self.up = tuple(float(x) for x in np.asarray(scene.params["camera"]["up"]))
         self.sessions: dict[int, Session] = {}
         self.server = None
         self._lock = threading.Lock()
@@ -293,9 +296,9 @@ class Viewer:
         self._build_panel(session)
         session.worker.start()
         cam = client.camera
-        first = initial_camera(self.scene, float(cam.aspect))
+        first = self.first_camera._replace(aspect=float(cam.aspect))
         with client.atomic():
-            cam.up_direction = tuple(np.asarray(self.scene.params["camera"]["up"], np.float64))
+            cam.up_direction = self.up
             cam.position = first.position
             cam.look_at = first.look_at
             cam.fov = first.fov
@@ -349,7 +352,7 @@ class Viewer:
             session.handles[(c.path, c.index)].value = c.value
         session.overrides.clear()
         session.slot.post(params={})
-        first = initial_camera(self.scene, float(session.client.camera.aspect))
+        first = self.first_camera._replace(aspect=float(session.client.camera.aspect))
         with session.client.atomic():
             session.client.camera.position = first.position
             session.client.camera.look_at = first.look_at
