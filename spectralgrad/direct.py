@@ -7,7 +7,8 @@ move with the bin count. With `render.direct_light = "exact"` (the default) the
 Phong lights' diffuse and specular colours, the ambient colour and a
 fluorescent material's re-emission under them are folded instead on a fine
 grid of 1 nm cells centred on whole nanometres (`fine_grid`), with the observer
-of `observer.matching_functions`:
+of `observer.fine_matrix` (the image's response at 1 nm, or per-bin
+averages for spectral images):
 
 - a constant is its value; a sum of Gaussians is averaged over each 1 nm cell
   with the error function (exact area, also for widths under 1 nm); a black
@@ -144,10 +145,10 @@ def fine_samples(wavelengths, values, at, interpolator: type | None = None) -> n
     return np.where(above, np.where(at <= FINE_HIGH, v[-1], 0.0), out)
 
 
-def fine_data(grid: WavelengthGrid, fine: WavelengthGrid, tabulated, dtype) -> dict:
+def fine_data(grid: WavelengthGrid, fine: WavelengthGrid, fold_matrix, tabulated, dtype) -> dict:
     """The constant arrays the exact fold needs (`data` entries, numpy).
 
-    - `fine.edges`, `fine.cmf` ((3, K) matching functions times the 1 nm step);
+    - `fine.edges`, `fine.cmf` (`fold_matrix`: (C, K), `observer.fine_matrix`);
     - `fine.bin` ((K,) the render bin of each fine sample, clamped) and
       `fine.inside` ((K,) 1 where the sample lies in the render's grid);
     - per tabulated spectrum `path`: `fine.{path}` ((K,) samples, unscaled) and
@@ -162,7 +163,7 @@ def fine_data(grid: WavelengthGrid, fine: WavelengthGrid, tabulated, dtype) -> d
     inside = (index >= 0) & (index < grid.bins)
     out = {
         "fine.edges": fine.edges.astype(dtype),
-        "fine.cmf": (observer.matching_functions(centres) * FINE_STEP).astype(dtype),
+        "fine.cmf": np.asarray(fold_matrix).astype(dtype),
         "fine.bin": np.clip(index, 0, grid.bins - 1).astype(np.int32),
         "fine.inside": inside.astype(dtype),
     }

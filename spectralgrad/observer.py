@@ -29,7 +29,6 @@ __all__ = [
     "XYZ_TO_LINEAR_SRGB",
     "LINEAR_SRGB_TO_XYZ",
     "cmf_matrix",
-    "matching_functions",
     "xyz_to_linear_srgb",
     "linear_srgb_to_xyz",
     "encode_srgb",
@@ -43,6 +42,7 @@ __all__ = [
     "read_response_csv",
     "render_matrices",
     "spectral_to_output",
+    "fine_matrix",
 ]
 
 CMFS_NAME = "CIE 1931 2 Degree Standard Observer"
@@ -84,32 +84,6 @@ def cmf_matrix(grid: WavelengthGrid) -> np.ndarray:
     A float64 array of shape `(3, bins)`.
     """
     return _cmf_matrix(grid).copy()
-
-
-def matching_functions(wavelengths) -> np.ndarray:
-    """The observer's colour matching functions at given wavelengths, per nm.
-
-    The CIE 1931 functions are interpolated linearly in colour-science's 1 nm
-    table (zero outside 360-830 nm) and divided by `Y_NORM`, the normalisation
-    of `cmf_matrix`: with weights `w` of a quadrature in nm,
-    `(matching_functions(λ) * w) @ s(λ)` is the XYZ of the spectrum `s`, and a
-    spectrum equal to 1 everywhere has `Y = 1`. At whole nanometres these are
-    the table's own values, so 1 nm weights give colour-science's `Integration`.
-    The fine fold of direct light (`direct`) takes its observer from here.
-
-    **Arguments:**
-
-    - `wavelengths`: sample wavelengths in nm, shape `(K,)`.
-
-    **Returns:**
-
-    A float64 array of shape `(3, K)`.
-    """
-    wl = np.asarray(wavelengths, dtype=np.float64)
-    rows = [
-        np.interp(wl, _CMF_WAVELENGTHS, _CMF_VALUES[:, k], left=0.0, right=0.0) for k in range(3)
-    ]
-    return np.stack(rows) / Y_NORM
 
 
 def _as_float(x) -> jnp.ndarray:
@@ -402,6 +376,32 @@ def render_matrices(response: Response, grid: WavelengthGrid, spectral: bool = F
         eye = np.eye(grid.bins)
         return eye, eye
     return response.matrix(grid), response.to_output
+
+
+def fine_matrix(
+    response: Response, grid: WavelengthGrid, fine: WavelengthGrid, spectral: bool = False
+) -> np.ndarray:
+    """What the exact fold of direct light folds 1 nm cells with.
+
+    For colour images, `(3, K)`: the response's curves at the cells' centres
+    times the cells' widths, so that `fine_matrix(...) @ s` integrates a
+    spectrum `s` sampled at the cells against the curves. For spectral images,
+    `(N, K)`: each cell's overlap with each bin over the bin's width, so that
+    the product is each bin's average of `s` (the exact bin average of the
+    continuous spectrum where `s` is constant per cell).
+
+    **Arguments:**
+
+    - `response`: the image's response (`load_response`).
+    - `grid`: the render's wavelength grid (its bins, for spectral images).
+    - `fine`: the fold's grid of cells.
+    - `spectral`: whether the image holds spectral radiance per bin.
+    """
+    if not spectral:
+        return response.sensitivities(fine.centres) * fine.widths
+    lo = np.maximum(fine.edges[None, :-1], grid.edges[:-1, None])
+    hi = np.minimum(fine.edges[None, 1:], grid.edges[1:, None])
+    return np.maximum(hi - lo, 0.0) / grid.widths[:, None]
 
 
 def spectral_to_output(spectral, response: Response, grid: WavelengthGrid) -> np.ndarray:

@@ -585,7 +585,8 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
     if r["direct_light"] == "exact":
         fine = direct.fine_grid(bool(fluorescent))
         raw = [(w, direct.tabulated_data(v, base_dir), b) for w, v, b in tabulated]
-        data.update(direct.fine_data(grid, fine, raw, dtype))
+        fine_fold = observer.fine_matrix(response, grid, fine, cfg["output"]["spectral"])
+        data.update(direct.fine_data(grid, fine, fine_fold, raw, dtype))
         for name, mat in cfg["materials"].items():
             if mat.get("fluorescence") and "file" in mat["fluorescence"]:
                 measured = fluorescence.read_matrix_csv(base_dir / mat["fluorescence"]["file"])

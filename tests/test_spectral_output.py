@@ -14,10 +14,10 @@ from spectralgrad.scene import describe, load_scene, set_by_path
 from tests.helpers import plane_scene
 from tests.test_dispersion import _beam_scene
 
-# The colour render that a spectral image folds to: the per-bin fold of direct
-# light (today's only fold). Where another fold is the default, select the
-# per-bin one here.
-PER_BIN_FOLD: dict = {}
+# The colour render that a spectral image folds to exactly: the per-bin fold of
+# direct light. (The default fold integrates at 1 nm, which a sum over bins does
+# not reproduce; `test_exact_spectral_bins_are_bin_averages` checks its bins.)
+PER_BIN_FOLD: dict = {"render.direct_light": "bins"}
 
 
 def _pair(cfg):
@@ -75,6 +75,49 @@ def test_spectral_image_folds_to_the_colour_image_with_specular_and_fluorescence
     # the colour image is the same linear map of the spectral one, exactly
     exact = observer.spectral_to_output(image, observer.CIE_1931_RESPONSE, spectral.structure.grid)
     np.testing.assert_allclose(exact, rgb, rtol=1e-12, atol=1e-14)
+
+
+def test_exact_spectral_bins_are_bin_averages():
+    """With the exact fold each bin of a spectral image is the bin average of the
+    continuous reflected spectrum: a reflectance and a light that both vary within
+    a bin, against their product averaged over each bin at 0.001 nm."""
+    light = {"type": "gaussian", "center": [545.0], "width": [12.0], "peak": [1.0]}
+    refl = {"type": "gaussian", "center": [560.0], "width": [15.0], "peak": [0.9], "offset": 0.05}
+    base = plane_scene(
+        **{
+            "wavelengths.bins": 12,
+            "render.width": 6,
+            "render.height": 5,
+            "lights.lamp.spectrum": light,
+            "output.spectral": True,
+        }
+    )
+    coloured = np.asarray(render(load_scene(set_by_path(base, "materials.grey.diffuse", refl))))
+    white = np.asarray(render(load_scene(set_by_path(base, "materials.grey.diffuse", 1.0))))
+    grid = load_scene(base).structure.grid
+
+    def gauss(x, c, w, p, o=0.0):
+        return o + p * np.exp(-0.5 * ((x - c) / w) ** 2)
+
+    ratio = []
+    for lo, hi in zip(grid.edges[:-1], grid.edges[1:]):
+        x = np.arange(lo, hi, 0.001) + 0.0005
+        e = gauss(x, 545.0, 12.0, 1.0)
+        ratio.append((gauss(x, 560.0, 15.0, 0.9, 0.05) * e).sum() / e.sum())
+    lit = white[2, 3] > 1e-6 * white[2, 3].max()
+    got = coloured[2, 3][lit] / white[2, 3][lit]
+    np.testing.assert_allclose(got, np.array(ratio)[lit], rtol=3e-3)  # 1 nm cells
+    # the per-bin product of bin averages misses it by more than that
+    per_bin = np.asarray(
+        render(
+            load_scene(
+                set_by_path(
+                    set_by_path(base, "materials.grey.diffuse", refl), "render.direct_light", "bins"
+                )
+            )
+        )
+    )
+    assert np.max(np.abs(per_bin[2, 3][lit] / white[2, 3][lit] / np.array(ratio)[lit] - 1)) > 1e-2
 
 
 def test_sparse_loop_of_the_adaptive_camera_carries_any_channel_count():
