@@ -48,7 +48,7 @@ import warnings
 import jax.numpy as jnp
 import numpy as np
 
-from . import fluorescence, observer
+from . import fluorescence
 from .materials import Folded, Spectra, fold
 from .spectrum import (
     DEFAULT_CHART,
