@@ -56,9 +56,9 @@ def bench(config: str, moves: int, slider_moves: int, overrides=()) -> dict:
     import numpy as np
 
     import spectralgrad as sg
-    from spectralgrad.view import browser
-    from spectralgrad.view.server import view
-    from spectralgrad.view.worker import STILL_AFTER
+    from spectralgrad.viewer import browser
+    from spectralgrad.viewer.server import view
+    from spectralgrad.viewer.worker import STILL_AFTER
 
     scene = sg.load_scene(config, list(overrides))
     t0 = time.perf_counter()
@@ -77,7 +77,7 @@ def bench(config: str, moves: int, slider_moves: int, overrides=()) -> dict:
             cam = session.last.camera
             centre = np.asarray(cam.look_at)
             eye = np.asarray(cam.position)
-            from spectralgrad.view.camera import browser_camera
+            from spectralgrad.viewer.camera import browser_camera
 
             def pose(angle):
                 rel = eye - centre

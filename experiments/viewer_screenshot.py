@@ -3,7 +3,7 @@
     .venv/bin/python experiments/viewer_screenshot.py configs/prism.toml -o docs/images/viewer.png
 
 Starts the viewer, opens it with the browser tests' machinery
-(`spectralgrad.view.browser`), opens the glass's folder of the panel, waits for
+(`spectralgrad.viewer.browser`), opens the glass's folder of the panel, waits for
 the full-size frame and saves the page.
 """
 
@@ -23,8 +23,8 @@ def main(argv=None):
     args = p.parse_args(argv)
 
     import spectralgrad as sg
-    from spectralgrad.view import browser
-    from spectralgrad.view.server import view
+    from spectralgrad.viewer import browser
+    from spectralgrad.viewer.server import view
 
     scene = sg.load_scene(args.config)
     viewer = view(scene, port=0, block=False)

@@ -7,7 +7,7 @@ The public API:
 - `replace(params, "dotted.path", value)` -> new params;
 - `light_scene(scene, params)` -> lit textures; `render_camera(scene, params, lit)`
   -> the camera pass over them (the two passes a frame is made of);
-- `view(scene)` -> serves the scene to a browser (`spectralgrad.view`);
+- `view(scene)` -> serves the scene to a browser (`spectralgrad.viewer`);
 - `make_renderer(scene)` -> a jit-compiled `params -> image`;
 - `trace_paths(scene)` -> every beam ray's events (what `spectralgrad trace` writes);
 - `ConfigError`, raised for every problem with the input;
@@ -38,7 +38,7 @@ from .renderer import (
 from .scene import Scene, Structure, describe, get_by_path, load_scene, replace
 from .spectrum import WavelengthGrid
 from .trace import trace_paths
-from .view import view  # the function: `spectralgrad.view` is it, not the subpackage
+from .viewer import view  # the function; the subpackage is `spectralgrad.viewer`
 
 __all__ = [
     "ConfigError",

@@ -154,7 +154,7 @@ def _fit(args) -> int:
 
 def _view(args) -> int:
     from .scene import load_scene
-    from .view import view
+    from .viewer import view
 
     if not 0 <= args.port <= 65535:
         raise ConfigError("--port", "must be in 0..65535", args.port)

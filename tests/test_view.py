@@ -12,9 +12,9 @@ import pytest
 import spectralgrad as sg
 from spectralgrad import schema
 from spectralgrad.camera import assemble_image, generate_rays
-from spectralgrad.view import camera as vcam
-from spectralgrad.view import panel
-from spectralgrad.view.worker import LatestSlot, Worker
+from spectralgrad.viewer import camera as vcam
+from spectralgrad.viewer import panel
+from spectralgrad.viewer.worker import LatestSlot, Worker
 
 # ----------------------------------------------------------------- camera
 
@@ -98,7 +98,7 @@ def test_quaternion_round_trip_and_initial_camera():
         q2 = vcam.wxyz_from_matrix(vcam.rotation_matrix(q))
         assert min(np.abs(q - q2).max(), np.abs(q + q2).max()) < 1e-12
     scene = sg.load_scene("configs/prism.toml")
-    from spectralgrad.view.server import initial_camera
+    from spectralgrad.viewer.server import initial_camera
 
     cam = initial_camera(scene, 4 / 3)
     scam, crop = vcam.scene_camera(cam, 640, 480)
@@ -188,7 +188,7 @@ SMALL = [("render.width", 64), ("render.height", 48)]
 
 @pytest.fixture(scope="module")
 def prism_viewer():
-    from spectralgrad.view.server import Viewer
+    from spectralgrad.viewer.server import Viewer
 
     scene = sg.load_scene("configs/prism.toml", SMALL + [("beams.sun.rays", 32)])
     viewer = Viewer(scene)
@@ -197,7 +197,7 @@ def prism_viewer():
 
 
 def _session(viewer, aspect=16 / 9):
-    from spectralgrad.view.server import Session, initial_camera
+    from spectralgrad.viewer.server import Session, initial_camera
 
     s = Session(viewer)
     s.worker.state["camera"] = initial_camera(viewer.scene, aspect)
@@ -287,7 +287,7 @@ def test_saved_config_reproduces_the_frame(prism_viewer, tmp_path):
 
 
 def test_server_starts_on_a_free_port_and_takes_the_next_when_taken(prism_viewer):
-    from spectralgrad.view.server import Viewer
+    from spectralgrad.viewer.server import Viewer
 
     v = Viewer(prism_viewer.scene)
     port = v.start("127.0.0.1", 0)
@@ -327,7 +327,7 @@ def test_ctrl_c_exits_130_without_a_traceback(prism_viewer, monkeypatch, capsys)
     import signal
 
     from spectralgrad import cli
-    from spectralgrad.view import server
+    from spectralgrad.viewer import server
 
     real_sleep = time.sleep
     started = []
@@ -353,7 +353,7 @@ def test_bench_viewer_smoke(capsys):
     (Here, not in test_view_browser.py: that module's browser is open for all of it,
     and playwright's sync API does not nest.)"""
     pytest.importorskip("playwright")
-    from spectralgrad.view import browser
+    from spectralgrad.viewer import browser
 
     if browser.chromium_path() is None:
         pytest.skip("no chromium: apt-get install chromium (never `playwright install`)")

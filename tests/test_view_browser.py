@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import spectralgrad as sg
-from spectralgrad.view import browser
+from spectralgrad.viewer import browser
 
 pytest.importorskip("playwright", reason="pip install playwright (requirements.lock)")
 if browser.chromium_path() is None:
@@ -35,7 +35,7 @@ def _wait(predicate, timeout=60.0, what="condition"):
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
-    from spectralgrad.view.server import view
+    from spectralgrad.viewer.server import view
 
     scene = sg.load_scene("configs/prism.toml", SMALL)
     out = tmp_path_factory.mktemp("view")

@@ -14,7 +14,7 @@ __all__ = ["view"]
 
 
 def view(scene, host: str = "127.0.0.1", port: int = 8080, **options):
-    """Serve a scene to a browser; see `spectralgrad.view.server.view`."""
+    """Serve a scene to a browser; see `spectralgrad.viewer.server.view`."""
     from .server import view as _view
 
     return _view(scene, host, port, **options)
