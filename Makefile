@@ -15,6 +15,7 @@ $(STAMP): requirements.lock pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
+	mkdir -p out
 	$(BIN)/spectralgrad render configs/room.toml -o out/room.png
 	$(BIN)/spectralgrad render configs/fluorescence.toml -o out/fluorescence.png
 	$(BIN)/spectralgrad render configs/uv_paper.toml -o out/uv_paper.png

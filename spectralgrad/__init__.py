@@ -12,22 +12,49 @@ The public API:
   `Target`, `Stage`, `Noise`, `load_fit_config` and `write_report`.
 """
 
-from .errors import ConfigError
-from .fitting import (
-    FitResult,
-    FitSpec,
-    Free,
-    Noise,
-    Stage,
-    Target,
-    fit,
-    load_fit_config,
-    write_report,
-)
-from .renderer import lightmap_pass, make_renderer, render, render_image
-from .scene import Scene, Structure, describe, get_by_path, load_scene, replace
-from .spectrum import WavelengthGrid
-from .trace import trace_paths
+import importlib
+
+# Where each public name lives. They are imported on first use (PEP 562), so
+# that `import spectralgrad.cli` does not import JAX: the command installs its
+# Ctrl-C handler (`interrupt.py`) before JAX registers its garbage-collector
+# callback, in which an interrupt would otherwise be lost.
+_PUBLIC = {
+    "ConfigError": "errors",
+    "FitResult": "fitting",
+    "FitSpec": "fitting",
+    "Free": "fitting",
+    "Noise": "fitting",
+    "Stage": "fitting",
+    "Target": "fitting",
+    "fit": "fitting",
+    "load_fit_config": "fitting",
+    "write_report": "fitting",
+    "lightmap_pass": "renderer",
+    "make_renderer": "renderer",
+    "render": "renderer",
+    "render_image": "renderer",
+    "Scene": "scene",
+    "Structure": "scene",
+    "describe": "scene",
+    "get_by_path": "scene",
+    "load_scene": "scene",
+    "replace": "scene",
+    "WavelengthGrid": "spectrum",
+    "trace_paths": "trace",
+}
+
+
+def __getattr__(name):
+    if name in _PUBLIC:
+        value = getattr(importlib.import_module(f".{_PUBLIC[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_PUBLIC))
+
 
 __all__ = [
     "ConfigError",

@@ -159,7 +159,8 @@ class OpticsStructure:
         return (
             "beam pass (dispersion)",
             True,
-            f"{len(self.beam_names)} beam(s), {rays} ray-wavelengths, "
+            f"{len(self.beam_names)} beam{'' if len(self.beam_names) == 1 else 's'}, "
+            f"{rays} ray-wavelengths, "
             f"up to {max(self.beam_bounces)} dielectric surfaces",
         )
 

@@ -1,7 +1,7 @@
 """The `spectralgrad` command.
 
     spectralgrad render CONFIG -o OUT [--set KEY=VALUE ...] [--width W] [--height H] [--quiet]
-    spectralgrad info CONFIG [--set KEY=VALUE ...]
+    spectralgrad info CONFIG [--set KEY=VALUE ...] [--width W] [--height H]
     spectralgrad trace CONFIG -o paths.json [--set KEY=VALUE ...]
     spectralgrad fit FIT_CONFIG -o DIR [--set KEY=VALUE ...] [--solver NAME] [--max-steps N]
 
@@ -15,17 +15,34 @@ import argparse
 import os
 import sys
 
+from . import interrupt
 from .errors import ConfigError
 
 __all__ = ["main"]
 
+EXIT_CODES = """exit codes:
+  0    done
+  1    internal error (a bug; SPECTRALGRAD_DEBUG=1 shows the traceback)
+  2    bad input: a config key or value, --set, a data file or an output path
+  3    fit: the solver did not converge (the best result is still written)
+  130  interrupted (Ctrl-C); no output is written, except by fit, which writes its best
+  141  standard output was closed early (e.g. piped into head), as for a tool killed by SIGPIPE"""
+
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="spectralgrad", description=__doc__.split("\n\n")[0])
+    from . import __version__
+
+    p = argparse.ArgumentParser(
+        prog="spectralgrad",
+        description=__doc__.split("\n\n")[0],
+        epilog=EXIT_CODES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--version", action="version", version=f"spectralgrad {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
-    def common(sp):
-        sp.add_argument("config", help="scene config (TOML)")
+    def common(sp, what="scene config (TOML)"):
+        sp.add_argument("config", help=what)
         sp.add_argument(
             "--set",
             action="append",
@@ -35,13 +52,17 @@ def _parser() -> argparse.ArgumentParser:
         )
         sp.add_argument("--quiet", action="store_true", help="no progress output")
 
+    def size(sp):
+        sp.add_argument("--width", type=int, help="image width (overrides render.width)")
+        sp.add_argument("--height", type=int, help="image height (overrides render.height)")
+
     r = sub.add_parser("render", help="render a scene to PNG, EXR or NPY")
     common(r)
     r.add_argument("-o", "--output", required=True, help="output image (.png, .exr, .npy)")
-    r.add_argument("--width", type=int, help="image width (overrides render.width)")
-    r.add_argument("--height", type=int, help="image height (overrides render.height)")
+    size(r)
     i = sub.add_parser("info", help="print a scene's structure and which passes run")
     common(i)
+    size(i)
     t = sub.add_parser("trace", help="write every beam ray's path (events) to JSON")
     common(t)
     t.add_argument("-o", "--output", required=True, help="output file (.json)")
@@ -50,7 +71,7 @@ def _parser() -> argparse.ArgumentParser:
         help="fit free scene parameters to target images (exit 3 if the solver did not "
         "converge, 130 if interrupted; both still write their best result)",
     )
-    common(f)
+    common(f, "fit config (TOML; names its scene config, see configs/fit_*.toml)")
     f.add_argument("-o", "--output", required=True, help="output directory (result.json, fit.png)")
     f.add_argument("--solver", help="override the fit config's solver.name")
     f.add_argument("--max-steps", type=int, help="override the fit config's solver.max_steps")
@@ -72,15 +93,17 @@ def _render(args) -> int:
     from . import io
     from .progress import Progress
     from .renderer import render
-    from .scene import load_scene
+    from .scene import check_memory, load_scene
 
     progress = Progress(args.quiet)
     out = io.check_output_path(args.output)
     with progress.step(f"loading {args.config}"):
         scene = load_scene(args.config, _overrides(args))
+        check_memory(scene.structure)
     with progress.step("rendering (compiles on first use)"):
         image = render(scene)
         image.block_until_ready()
+    interrupt.hold()  # from here an interrupt stops the write at its last check
     with progress.step(f"writing {out}"):
         io.write_image(out, image)
     return 0
@@ -90,24 +113,29 @@ def _info(args) -> int:
     from .scene import describe, load_scene
 
     scene = load_scene(args.config, _overrides(args))
-    print(describe(scene))
+    text = describe(scene)
+    interrupt.check()
+    print(text)
+    sys.stdout.flush()  # a closed pipe shows here, inside main's handlers
     return 0
 
 
 def _trace(args) -> int:
     from . import io
     from .progress import Progress
-    from .scene import load_scene
+    from .scene import check_memory, load_scene
     from .trace import trace_paths, write_paths
 
     progress = Progress(args.quiet)
     out = io.check_output_path(args.output, formats=(".json",))
     with progress.step(f"loading {args.config}"):
         scene = load_scene(args.config, _overrides(args))
+        check_memory(scene.structure)
     if not scene.structure.optics.beam_names:
         raise ConfigError("beams", "the scene has no beam source to trace")
     with progress.step("tracing beams"):
         paths = trace_paths(scene)
+    interrupt.hold()
     with progress.step(f"writing {out} ({len(paths['paths'])} paths)"):
         try:
             write_paths(out, paths)
@@ -124,10 +152,18 @@ def _fit(args) -> int:
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
+    restore = interrupt.install()
+    try:
+        return _run(args)
+    finally:
+        restore()
+
+
+def _run(args) -> int:
     from .cache import enable_compilation_cache
 
-    enable_compilation_cache()
     try:
+        enable_compilation_cache()
         if args.command == "render":
             return _render(args)
         if args.command == "trace":
@@ -141,6 +177,12 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("spectralgrad: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # The reader went away (`spectralgrad info ... | head -1`): end quietly
+        # with the status of a tool killed by SIGPIPE. Standard output goes to
+        # /dev/null so that flushing it at exit does not fail again.
+        _silence_stdout()
+        return 141
     except Exception as e:  # a bug: say so in one line unless debugging
         if os.environ.get("SPECTRALGRAD_DEBUG"):
             raise
@@ -150,6 +192,14 @@ def main(argv=None) -> int:
             file=sys.stderr,
         )
         return 1
+
+
+def _silence_stdout() -> None:
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):
+        pass  # standard output is not a file descriptor (captured in-process)
 
 
 if __name__ == "__main__":

@@ -11,11 +11,22 @@ from __future__ import annotations
 import difflib
 from collections.abc import Iterable
 
+import numpy as np
+
 __all__ = ["ConfigError", "suggest"]
 
 
+def _plain(value: object) -> object:
+    """A NumPy value as the user would write it: float32 0.1 is 0.1, not 0.10000000149."""
+    if isinstance(value, np.generic):
+        return value.item() if not isinstance(value, np.floating) else float(str(value))
+    if isinstance(value, np.ndarray):
+        return [_plain(v) for v in value.reshape(-1)]
+    return value
+
+
 def _short(value: object, limit: int = 60) -> str:
-    text = repr(value)
+    text = repr(_plain(value))
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 

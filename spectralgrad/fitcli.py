@@ -10,28 +10,41 @@ import pathlib
 import sys
 import time
 
-from . import fitting
+from . import fitting, interrupt, io
 from .errors import ConfigError
 from .progress import Progress
 
 __all__ = ["run_fit", "summary"]
 
 
-def _output_dir(path) -> pathlib.Path:
+def _check_output_dir(path) -> pathlib.Path:
+    """Fail before any work if the fit's output directory cannot be made or written.
+
+    Nothing is created here: a missing directory is made by `_make_output_dir`
+    once the fit config has been validated, and only its parent must exist.
+    """
     out = pathlib.Path(path)
     if out.exists() and not out.is_dir():
         raise ConfigError(str(out), "is a file; the fit writes a directory")
+    if out.is_dir():
+        io.check_writable(out, str(out))
+        return out
+    parent = out.parent if str(out.parent) else pathlib.Path(".")
+    if not parent.is_dir():
+        raise ConfigError(str(out), f"the parent folder {parent} does not exist")
+    io.check_writable(parent, str(out))
+    return out
+
+
+def _make_output_dir(out: pathlib.Path) -> bool:
+    """Create the output directory if it is missing; True if this call made it."""
+    if out.is_dir():
+        return False
     try:
-        out.mkdir(parents=True, exist_ok=True)
+        out.mkdir()
     except OSError as e:
         raise ConfigError(str(out), f"cannot create the output directory: {e.strerror}") from None
-    probe = out / ".spectralgrad-write-test"
-    try:
-        probe.write_text("")
-        probe.unlink()
-    except OSError:
-        raise ConfigError(str(out), "the output directory is not writable") from None
-    return out
+    return True
 
 
 class _Reporter:
@@ -114,7 +127,7 @@ def _short(v) -> str:
 def run_fit(args, overrides) -> int:
     """The `fit` command (see `cli.py`)."""
     progress = Progress(args.quiet)
-    out = _output_dir(args.output)
+    out = _check_output_dir(args.output)
     with progress.step(f"loading {args.config}"):
         spec = fitting.load_fit_config(args.config, overrides)
     kw = {}
@@ -128,16 +141,25 @@ def run_fit(args, overrides) -> int:
         if args.max_steps < 1:
             raise ConfigError("--max-steps", "expected a positive integer", args.max_steps)
         kw["max_steps"] = args.max_steps
+    created = _make_output_dir(out)
     reporter = _Reporter(progress, out, spec, kw.get("max_steps", spec.max_steps))
     try:
         result = spec.run(callback=reporter, **kw)
+    except BaseException:
+        # A failure before the first checkpoint leaves no empty directory behind;
+        # a directory that existed before, or holds anything, is kept.
+        if created and not any(out.iterdir()):
+            out.rmdir()
+        raise
     finally:
         reporter.close()
+    # An interrupt that was swallowed (see interrupt.py) still ends the fit as one.
+    interrupted = interrupt.acknowledge() or result.interrupted
     with progress.step(f"writing {out / 'result.json'} and fit.png"):
         fitting.write_report(result, out)
     if not args.quiet:
         print(summary(result))
-    if result.interrupted:
+    if interrupted:
         print(f"spectralgrad: interrupted; wrote the fit so far to {out}", file=sys.stderr)
         return 130
     if not result.converged:

@@ -1081,6 +1081,21 @@ _NOISE = {"sigma", "relative", "seed"}
 _STAGE = {"residual", "axis", "sigma", "max_steps"}
 
 
+def _check_not_a_scene(cfg: dict, source) -> None:
+    """A scene config given where a fit config is expected gets a message saying so."""
+    from . import schema
+
+    sections = [k for k in cfg if k in schema.SECTIONS or k in schema.NAMED_SECTIONS]
+    if sections and "scene" not in cfg:
+        where = "the fit config" if isinstance(source, dict) else str(source)
+        raise ConfigError(
+            where,
+            f"is a scene config (it has [{'], ['.join(sections[:3])}]), not a fit config; "
+            "render it with `spectralgrad render`, or fit it from a fit config that names it "
+            '(scene = "...", [[targets]], [free]; see configs/fit_*.toml)',
+        )
+
+
 def _check_keys(table, where: str, valid: set[str]) -> dict:
     if not isinstance(table, dict):
         raise ConfigError(where, "expected a table", table)
@@ -1144,6 +1159,7 @@ def load_fit_config(source, scene_overrides: Sequence[tuple[str, Any]] = ()) -> 
     A `FitSpec`. Every problem raises `ConfigError` naming the key or file.
     """
     cfg, base_dir = load_config(source)
+    _check_not_a_scene(cfg, source)
     _check_keys(cfg, "", _TOP)
     if "scene" not in cfg:
         raise ConfigError("scene", "is required (the scene config, relative to the fit config)")

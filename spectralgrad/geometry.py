@@ -549,7 +549,10 @@ def canonical_vertex_order(tri: np.ndarray) -> np.ndarray:
 
 
 def texture_layout(
-    tri_world: np.ndarray, density: float | np.ndarray, max_res: int | np.ndarray = 512
+    tri_world: np.ndarray,
+    density: float | np.ndarray,
+    max_res: int | np.ndarray = 512,
+    max_texels: int | None = None,
 ) -> TextureLayout:
     """Allocate a texel grid for every triangle, sized by its world edge lengths.
 
@@ -564,6 +567,8 @@ def texture_layout(
       triangle, or a `(T,)` array of one per triangle.
     - `max_res`: the most texels along one edge, an integer of at least 2: one for
       every triangle, or a `(T,)` array.
+    - `max_texels`: when given, a layout of more texels raises `TexelBudgetError`
+      before its per-texel arrays are allocated.
 
     **Returns:**
 
@@ -592,6 +597,8 @@ def texture_layout(
     res_s[flat] = res_t[flat] = 2
     counts = res_s.astype(np.int64) * res_t
     ends = np.cumsum(counts)
+    if max_texels is not None and len(ends) and ends[-1] > max_texels:
+        raise TexelBudgetError(int(ends[-1]))
     if len(ends) and ends[-1] > np.iinfo(np.int32).max:
         raise ValueError(f"texture layout needs {ends[-1]} texels, more than int32 can index")
     offset = (ends - counts).astype(np.int32)
@@ -601,6 +608,14 @@ def texture_layout(
     texel_s = (local % rs + 0.5) / rs
     texel_t = (local // rs + 0.5) / rt
     return TextureLayout(res_s, res_t, offset, texel_tri, texel_s, texel_t)
+
+
+class TexelBudgetError(ValueError):
+    """A texture layout would hold more texels than `max_texels` (`.count` of them)."""
+
+    def __init__(self, count: int):
+        self.count = count
+        super().__init__(f"texture layout needs {count} texels")
 
 
 def _per_triangle(value, count: int, name: str) -> np.ndarray:

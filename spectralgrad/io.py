@@ -13,16 +13,28 @@ import tempfile
 
 import numpy as np
 
-from . import observer
+from . import interrupt, observer
 from .errors import ConfigError
 
-__all__ = ["IMAGE_FORMATS", "check_output_path", "atomic_write", "write_image"]
+__all__ = [
+    "IMAGE_FORMATS",
+    "check_output_path",
+    "check_writable",
+    "atomic_write",
+    "write_image",
+]
 
 IMAGE_FORMATS = (".png", ".exr", ".npy")
 
 
 def check_output_path(path, formats=IMAGE_FORMATS) -> pathlib.Path:
-    """Fail early, before any work, if an output path cannot be written."""
+    """Fail early, before any work, if an output path cannot be written.
+
+    The extension must be known, the parent folder must exist (it is never
+    created) and a file must be creatable in it: a probe file is made there and
+    removed at once, which also catches folders such as `/proc` that pass
+    `os.access` but take no new files.
+    """
     path = pathlib.Path(path)
     if formats and path.suffix.lower() not in formats:
         raise ConfigError(
@@ -33,13 +45,20 @@ def check_output_path(path, formats=IMAGE_FORMATS) -> pathlib.Path:
         raise ConfigError(str(path), "is a directory")
     if parent.exists() and not parent.is_dir():
         raise ConfigError(str(path), f"{parent} is not a directory")
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise ConfigError(str(path), f"cannot create the output directory: {e.strerror}") from None
-    if not os.access(parent, os.W_OK):
-        raise ConfigError(str(path), "the output directory is not writable")
+    if not parent.exists():
+        raise ConfigError(str(path), f"the output folder {parent} does not exist")
+    check_writable(parent, str(path))
     return path
+
+
+def check_writable(folder, where: str) -> None:
+    """Raise `ConfigError` unless a new file can be created in `folder`."""
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".spectralgrad-probe.", dir=folder)
+    except OSError as e:
+        raise ConfigError(where, f"cannot write in {folder}: {e.strerror or e}") from None
+    os.close(fd)
+    os.unlink(probe)
 
 
 @contextlib.contextmanager
@@ -55,6 +74,7 @@ def atomic_write(path):
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)
+        interrupt.check()  # an interrupt swallowed on the way leaves no output
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):

@@ -17,6 +17,7 @@ import numpy as np
 
 from .beams import beam_light, check_dark_bins
 from .camera import camera_pass
+from .checks import check_params
 from .lightmap import Lightmap, compute_lightmap
 from .materials import evaluate_spectra, fold
 from .world import build_world
@@ -89,9 +90,11 @@ def render(scene, params=None):
     recompiles. When only camera parameters changed since the last render of
     this scene, the lit textures are reused. Under a JAX transformation
     (`jax.grad`, `jax.jit`, ...) the full differentiable pipeline runs.
-    Concrete parameter values are checked not to light a bin that a beam does
-    not trace (`beams.check_dark_bins`); under a transformation they cannot be,
-    and the caller vouches for them (as `fit` does).
+    Concrete parameter values are checked with the config's rules
+    (`checks.check_params`: finite, inside each key's bounds, reflectances in
+    [0, 1]) and not to light a bin that a beam does not trace
+    (`beams.check_dark_bins`); under a transformation they cannot be, and the
+    caller vouches for them (as `fit` does).
 
     **Arguments:**
 
@@ -104,12 +107,15 @@ def render(scene, params=None):
 
     **Raises:**
 
-    `ConfigError` when a beam's spectrum would light a bin it does not trace.
+    `ConfigError` naming the dotted path of a value the config would reject, or
+    of a beam's spectrum that would light a bin it does not trace.
     """
     params = scene.params if params is None else params
     leaves = jax.tree_util.tree_leaves(params)
     if any(isinstance(x, jax.core.Tracer) for x in leaves):
         return render_image(scene.structure, scene.data, params)
+    if params is not scene.params:  # load_scene checked its own values
+        check_params(scene, params)
     lighting = _lighting_leaves(params)
     cache = scene._cache
     if "lightmap" in cache and _same(cache["lighting"], lighting):
@@ -125,5 +131,7 @@ def render_uncached(scene, params=None):
     """Render with the single compiled function (no lightmap reuse)."""
     params = scene.params if params is None else params
     if not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(params)):
+        if params is not scene.params:
+            check_params(scene, params)
         check_dark_bins(scene.structure, params)
     return _render_jit(scene.structure, scene.data, params)

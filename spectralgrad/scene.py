@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import os
 import pathlib
 import tomllib
 from dataclasses import dataclass, field
@@ -121,7 +122,11 @@ class Structure:
         """Each pass with whether it runs and why (what `spectralgrad info` shows)."""
         lights = self.light_count
         out = [
-            ("lightmap: ambient + diffuse", True, f"{self.texel_count} texels, {lights} lights"),
+            (
+                "lightmap: ambient + diffuse",
+                True,
+                f"{self.texel_count} texels, {lights} light{'' if lights == 1 else 's'}",
+            ),
             (
                 "shadow rays",
                 self.shadows and lights > 0,
@@ -152,7 +157,7 @@ class Structure:
         size, n = f"{self.width}x{self.height}", self.supersampling**2
         if self.adaptive_supersampling:
             return f"{size}, 1 ray/pixel, {n} at geometric edges (adaptive supersampling)"
-        return f"{size}, {n} rays/pixel"
+        return f"{size}, {n} ray{'' if n == 1 else 's'}/pixel"
 
     def _fluorescence_pass(self) -> tuple[str, bool, str]:
         kinds = dict(zip(self.material_names, self.material_fluorescence))
@@ -302,7 +307,11 @@ def set_by_path(config: dict, path: str, value) -> dict:
 
 
 def parse_assignment(text: str) -> tuple[str, Any]:
-    """Parse `KEY=VALUE` with the value read as TOML (a bare word is a string)."""
+    """Parse `KEY=VALUE` with the value read as TOML (a bare word is a string).
+
+    A value that starts as TOML does (a bracket, a brace, a quote, a digit or a
+    sign) must parse as TOML: `[2,8,` is an error, not the string "[2,8,".
+    """
     if "=" not in text:
         raise ConfigError("--set", "expected KEY=VALUE", text)
     key, raw = text.split("=", 1)
@@ -311,10 +320,15 @@ def parse_assignment(text: str) -> tuple[str, Any]:
         raise ConfigError("--set", "expected a dotted key before '='", text)
     try:
         value = tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
+    except tomllib.TOMLDecodeError as e:
         value = raw.strip()
         if not value:
             raise ConfigError(key, "has no value", text) from None
+        if value[0] in "[{\"'+-0123456789":
+            reason = str(e).split(" (at ")[0]
+            raise ConfigError(
+                f"--set {key}", f"the value is not valid TOML ({reason})", value
+            ) from None
     return key, value
 
 
@@ -337,6 +351,23 @@ def load_config(source) -> tuple[dict, pathlib.Path]:
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(str(path), f"invalid TOML: {e}") from None
     return config, path.resolve().parent
+
+
+# Keys that only a fit config has (fitting.load_fit_config reads them).
+FIT_CONFIG_KEYS = ("scene", "targets", "free", "solver", "stages", "noise")
+
+
+def _check_not_a_fit_config(config: dict, source) -> None:
+    """A fit config given where a scene is expected gets a message saying so."""
+    found = [k for k in FIT_CONFIG_KEYS if k in config]
+    if found:
+        where = "the config" if isinstance(source, dict) else str(source)
+        keys = ", ".join(found)
+        raise ConfigError(
+            where,
+            f"is a fit config (it has {keys}), not a scene; run it with `spectralgrad fit`, "
+            "or give render/info/trace the scene config it names",
+        )
 
 
 def _validate(config: dict) -> dict:
@@ -420,6 +451,7 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
     A `Scene`. Every problem raises `ConfigError` naming the key or file.
     """
     raw, base_dir = load_config(source)
+    _check_not_a_fit_config(raw, source)
     for key, value in overrides or []:
         raw = set_by_path(raw, key, value)
     cfg = _validate(raw)
@@ -538,9 +570,25 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
     world_tris = np.concatenate([t[1] for t in tris])
     if not np.all(np.isfinite(world_tris)):
         raise ConfigError("objects", "a transform makes vertices non-finite")
-    layout = geometry.texture_layout(
-        world_tris, np.concatenate(tri_density), np.concatenate(tri_max_res)
-    )
+    # Glass has no texture (the camera refracts through it): its triangles get
+    # the least a layout allows, 2 x 2 texels, which nothing reads.
+    glass_material = np.asarray([m["type"] == "dielectric" for m in cfg["materials"].values()])
+    glass_tri = glass_material[np.asarray(tri_material, np.int64)]
+    try:
+        layout = geometry.texture_layout(
+            world_tris,
+            np.concatenate(tri_density),
+            np.where(glass_tri, 2, np.concatenate(tri_max_res)),
+            max_texels=machine_memory_bytes() // (2 * LAYOUT_BYTES_PER_TEXEL),
+        )
+    except geometry.TexelBudgetError as e:
+        need = e.count * LAYOUT_BYTES_PER_TEXEL
+        raise ConfigError(
+            "render.texel_density",
+            f"the lightmap would need {e.count:,} texels, about {_gib(need)} to lay out, more "
+            f"than half this machine's {_gib(machine_memory_bytes())}; lower texel_density or "
+            "max_texture_resolution (render or objects.NAME)",
+        ) from None
     extent = float(np.linalg.norm(np.ptp(world_tris.reshape(-1, 3), axis=0)))
     extent = max(extent, float(np.max(np.abs(world_tris))), 1e-30)
 
@@ -649,7 +697,7 @@ def _check_reflectances(scene: Scene) -> None:
                 raise ConfigError(
                     path,
                     "a reflectance must lie in [0, 1]",
-                    float(values.max() if values.max() > 1 else values.min()),
+                    values.max() if values.max() > 1 else values.min(),
                 )
 
 
@@ -675,6 +723,49 @@ def _check_measured_fluorescence(scene: Scene) -> None:
             )
 
 
+# Bytes per texel that loading a scene allocates for its layout (texel_tri,
+# texel_st and their temporaries: int32, 2 x float64, int64 and float64 pairs).
+LAYOUT_BYTES_PER_TEXEL = 64
+
+
+def _gib(n: int) -> str:
+    return f"{n / 2**30:.1f} GiB"
+
+
+def machine_memory_bytes() -> int:
+    """The memory a scene may use: physical memory, or a cgroup's limit, or
+    `$SPECTRALGRAD_MAX_MEMORY` (in GiB), whichever is least."""
+    limit = os.environ.get("SPECTRALGRAD_MAX_MEMORY", "")
+    try:
+        cap = int(float(limit) * 2**30) if limit else 1 << 62
+    except ValueError:
+        raise ConfigError("SPECTRALGRAD_MAX_MEMORY", "expected a number of GiB", limit) from None
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        total = 1 << 62
+    for path in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
+        try:
+            text = pathlib.Path(path).read_text().strip()
+        except OSError:
+            continue
+        if text.isdigit():
+            total = min(total, int(text))
+    return int(min(total, cap))
+
+
+def check_memory(structure: Structure) -> None:
+    """Refuse a render whose estimated peak memory exceeds the machine's."""
+    peak, have = estimated_peak_bytes(structure), machine_memory_bytes()
+    if peak > have:
+        raise ConfigError(
+            "render",
+            f"the estimated peak memory of this scene, {_gib(peak)}, is more than this "
+            f"machine's {_gib(have)}; lower render.width, render.height, "
+            "render.supersampling, texel_density, wavelengths.bins or a beam's rays",
+        )
+
+
 def estimated_peak_bytes(structure: Structure) -> int:
     """A rough upper estimate of peak memory of one render (for `info`)."""
     item = np.dtype(structure.dtype).itemsize
@@ -686,7 +777,12 @@ def estimated_peak_bytes(structure: Structure) -> int:
     camera = pixels * 6 * item + rays * (40 + 8 * lights) * item
     spectra = (len(structure.material_names) * 3 + lights + 1) * n * item
     tris = structure.triangle_count * 30 * item
-    return int(lightmap + camera + spectra + tris + 64 * 2**20)
+    o = structure.optics
+    beams = sum(  # each ray-wavelength's state through its bounces, and its splat
+        r * s * len(o.traced_bins(b, n)) * (bounces + 4) * 16 * item
+        for b, (r, s, bounces) in enumerate(zip(o.beam_rays, o.beam_samples, o.beam_bounces))
+    )
+    return int(lightmap + camera + spectra + tris + beams + 64 * 2**20)
 
 
 def _texel_settings(render: dict, obj: dict) -> tuple[float, int]:
@@ -699,10 +795,15 @@ def _texel_settings(render: dict, obj: dict) -> tuple[float, int]:
 
 def _object_texel_lines(scene: Scene) -> list[str]:
     """One line per object: its texels and the density and cap that sized them."""
-    render = scene.config["render"]
+    render, s = scene.config["render"], scene.structure
     lines = []
+    glass = {m for m, kind in zip(s.material_names, s.optics.index_models) if kind is not None}
     for name, count in scene.object_texel_counts().items():
-        density, cap = _texel_settings(render, scene.config["objects"][name])
+        obj = scene.config["objects"][name]
+        if {obj["material"], *obj["face_materials"].values()} <= glass:
+            lines.append(f"  {name}: none (glass has no texture)")
+            continue
+        density, cap = _texel_settings(render, obj)
         lines.append(f"  {name}: {count} ({density:g} per unit, at most {cap} per edge)")
     return lines
 
@@ -739,5 +840,8 @@ def describe(scene: Scene) -> str:
         if runs and name.startswith("beam pass"):
             lines += [f"          {line}" for line in s.optics.bin_lines(g.bins)]
     peak = estimated_peak_bytes(s)
-    lines.append(f"estimated peak memory: {peak / 2**20:.0f} MiB")
+    line = f"estimated peak memory: {peak / 2**20:.0f} MiB"
+    if peak > machine_memory_bytes():
+        line += f" (more than this machine's {_gib(machine_memory_bytes())}: render refuses it)"
+    lines.append(line)
     return "\n".join(lines)

@@ -58,6 +58,7 @@ def test_render_png_exr_npy_and_set(scene_file, tmp_path):
     assert r.returncode == 0, r.stderr
     with Image.open(tmp_path / "a.png") as png:
         assert png.size == (24, 16) and png.mode == "RGB"
+    (tmp_path / "out").mkdir()  # an output's folder must exist; it is never created
     r = run(
         "render",
         scene_file,
