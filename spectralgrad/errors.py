@@ -19,7 +19,9 @@ __all__ = ["ConfigError", "suggest"]
 def _plain(value: object) -> object:
     """A NumPy value as the user would write it: float32 0.1 is 0.1, not 0.10000000149."""
     if isinstance(value, np.generic):
-        return value.item() if not isinstance(value, np.floating) else float(str(value))
+        if isinstance(value, np.floating) and value.dtype.itemsize < 8:
+            return float(str(value))  # the shortest text that reads back as this float32
+        return value.item()
     if isinstance(value, np.ndarray):
         return [_plain(v) for v in value.reshape(-1)]
     return value

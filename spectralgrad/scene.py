@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 import os
 import pathlib
 import tomllib
@@ -552,6 +553,7 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
                 local.reshape(-1, 3), vec(obj["position"]), vec(obj["scale"]), vec(obj["rotation"])
             )
         ).reshape(-1, 3, 3)
+        _check_extent(world, where, dtype)
         order = geometry.canonical_vertex_order(world)
         rows = np.arange(len(local))[:, None]
         tris.append((local[rows, order], world[rows, order]))
@@ -671,12 +673,47 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
         sparse_camera=pinhole and r["width"] * r["height"] >= SPARSE_CAMERA_FROM,
         adaptive_requested=r["adaptive_supersampling"],
     )
+    _check_range(params, dtype)
     params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), params)
     data = {k: jnp.asarray(v) for k, v in data.items()}
     scene = Scene(structure, data, params, cfg, base_dir, tuple(surfaces))
     _check_reflectances(scene)
     _check_measured_fluorescence(scene)
     return scene
+
+
+def _check_extent(world: np.ndarray, where: str, dtype: np.dtype) -> None:
+    """An object's world vertices must be finite, and small enough that squared
+    distances between them stay inside the render's precision."""
+    with np.errstate(all="ignore"):
+        reach = float(np.max(np.abs(world.astype(np.float64))))
+    limit = float(np.sqrt(np.finfo(dtype).max)) / 16
+    if not math.isfinite(reach) or reach > limit:
+        raise ConfigError(
+            where,
+            f"its vertices reach {reach:.3g} world units, beyond the {limit:.1g} that "
+            f"{dtype.name} ray tracing holds; lower its position or scale, or set "
+            'render.precision = "float64"',
+        )
+
+
+def _check_range(params: dict, dtype: np.dtype, prefix: str = "") -> None:
+    """Every value must survive the cast to the render's precision (float32 ends
+    near 3.4e38; beyond it a value would become infinite)."""
+    top = np.finfo(dtype).max
+    for key, value in params.items():
+        path = f"{prefix}.{key}" if prefix else key
+        if isinstance(value, dict):
+            _check_range(value, dtype, path)
+            continue
+        big = np.abs(np.asarray(value, np.float64)) > top
+        if big.any():
+            raise ConfigError(
+                path,
+                f"is beyond {dtype.name}'s range (about {top:.3g}); set render.precision "
+                '= "float64" or use smaller units',
+                np.asarray(value, np.float64).reshape(-1)[np.argmax(big.reshape(-1))],
+            )
 
 
 def _check_reflectances(scene: Scene) -> None:

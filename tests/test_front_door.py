@@ -279,3 +279,23 @@ def test_describe_error_values_are_plain():
     assert str(ConfigError("k", "bad", np.array([0.1, 2.5], np.float32))) == (
         "k: bad (got [0.1, 2.5])"
     )
+
+
+# ----------------------------------------------------------------- found by tests/test_fuzz.py
+
+
+@pytest.mark.parametrize(
+    "assignment, message",
+    [
+        (
+            "camera.position=[3.4028235677973366e+38, 6.0, 0.1]",
+            "camera.position: is beyond float32's range",
+        ),
+        ("objects.floor.scale=1e30", "objects.floor: its vertices reach 5e+29 world units"),
+    ],
+)
+def test_values_float32_cannot_hold_are_refused(scene_file, capsys, assignment, message):
+    code, _, err = main(
+        capsys, "info", scene_file, "--set", "render.precision='float32'", "--set", assignment
+    )
+    assert code == 2 and message in one_line(err)
