@@ -57,6 +57,11 @@ class Field:
         return self.default is _NO_DEFAULT
 
 
+def _bound(x: float) -> str:
+    """A bound as a user writes it: 1048576, not 1.04858e+06."""
+    return str(int(x)) if float(x).is_integer() and abs(x) < 1e15 else f"{x:g}"
+
+
 def check_number(value: Any, where: str, field: Field, integer: bool = False) -> float | int:
     """Validate one number against a field's type and bounds."""
     if isinstance(value, bool) or not isinstance(value, int | float):
@@ -69,11 +74,11 @@ def check_number(value: Any, where: str, field: Field, integer: bool = False) ->
     if field.low is not None:
         if value < field.low or (field.open_low and value == field.low):
             op = ">" if field.open_low else ">="
-            raise ConfigError(where, f"must be {op} {field.low:g}", value)
+            raise ConfigError(where, f"must be {op} {_bound(field.low)}", value)
     if field.high is not None:
         if value > field.high or (field.open_high and value == field.high):
             op = "<" if field.open_high else "<="
-            raise ConfigError(where, f"must be {op} {field.high:g}", value)
+            raise ConfigError(where, f"must be {op} {_bound(field.high)}", value)
     return value
 
 

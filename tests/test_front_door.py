@@ -299,3 +299,8 @@ def test_values_float32_cannot_hold_are_refused(scene_file, capsys, assignment, 
         capsys, "info", scene_file, "--set", "render.precision='float32'", "--set", assignment
     )
     assert code == 2 and message in one_line(err)
+
+
+def test_bounds_print_as_written(scene_file, capsys):
+    code, _, err = main(capsys, "info", scene_file, "--set", "render.chunk=99999999999")
+    assert code == 2 and "render.chunk: must be <= 16777216 (got 99999999999)" in one_line(err)

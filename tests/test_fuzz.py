@@ -90,7 +90,7 @@ def edits(draw):
     if kind == "delete":
         return ("delete", draw(st.sampled_from(_paths(BASE))), None)
     if kind == "beam":
-        beam = {"position": [0.0, 2.0, 0.0], "target": [0.0, 0.0, 0.0], "rays": draw(INTS)}
+        beam = {"position": [-2.0, 1.0, 0.0], "target": [0.0, 0.0, 0.0], "rays": draw(INTS)}
         return ("set", "beams.sun", beam)
     where = draw(st.sampled_from(["", "render.", "lights.lamp.", "objects.floor."]))
     return ("set", where + draw(NAMES), draw(VALUES))
@@ -147,7 +147,9 @@ _KEY_VALUE = st.tuples(st.sampled_from([k for k, _ in KEYS]), VALUES).map(
 _TYPO = st.tuples(st.sampled_from([k for k, _ in KEYS]), st.text("[]{}\"',.-+e0123456789 ")).map(
     lambda kv: f"{kv[0]}={kv[1]}"
 )
-SETS = st.one_of(_KEY_VALUE, _KEY_VALUE, _TYPO, st.text("abc.=[]{}\"'0123456789,-+e ", max_size=16))
+SETS = st.one_of(
+    _KEY_VALUE, _KEY_VALUE, _KEY_VALUE, _TYPO, st.text("abc.=[]{}\"'0123456789,-+e ", max_size=16)
+)
 
 _state = {"renders": 0, "cases": 0, "outcomes": {}}
 
@@ -162,6 +164,8 @@ def _run(argv):
 def _check(code, err, argv):
     assert code in (0, 2), (argv, code, err)
     assert "Traceback" not in err and "internal error" not in err, (argv, err)
+    if code == 0:
+        _state["outcomes"]["exit 0"] = _state["outcomes"].get("exit 0", 0) + 1
     if code == 2:
         lines = err.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("spectralgrad: error: "), (argv, err)
