@@ -140,5 +140,8 @@ def check_params(scene, params) -> None:
     s = scene.structure
     for name, model in zip(s.material_names, s.optics.index_models):
         if model is not None:
-            entry = {k: np.asarray(v, np.float64) for k, v in params["materials"][name].items()}
+            mat = params["materials"][name]
+            entry = {
+                k: np.asarray(v, np.float64) for k, v in mat.items() if not isinstance(v, dict)
+            }
             dielectric.check_index(model, entry, f"materials.{name}", s.grid.edges)

@@ -90,3 +90,17 @@ def test_valid_values_render_and_transformations_are_not_checked(scene):
     bad = sg.replace(scene.params, "lights.lamp.intensity", math.nan)
     shape = jax.eval_shape(lambda p: sg.render(scene, p), bad)
     assert shape.shape == (4, 4, 3)
+
+
+def test_glass_parameters_are_checked_too():
+    from spectralgrad.checks import check_params
+
+    scene = sg.load_scene(
+        "configs/prism.toml", [("render.width", 8), ("render.height", 6), ("wavelengths.bins", 4)]
+    )
+    key = "base_index"  # configs/prism.toml's glass is the linear model
+    check_params(scene, sg.replace(scene.params, f"materials.glass.{key}", 1.6))
+    with pytest.raises(sg.ConfigError, match=rf"^materials\.glass\.{key}"):
+        check_params(scene, sg.replace(scene.params, f"materials.glass.{key}", math.nan))
+    with pytest.raises(sg.ConfigError, match=r"^materials\.glass\.index_model: gives no finite"):
+        check_params(scene, sg.replace(scene.params, "materials.glass.index_coefficient", 1e3))
