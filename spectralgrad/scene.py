@@ -766,7 +766,7 @@ LAYOUT_BYTES_PER_TEXEL = 64
 
 
 def _gib(n: int) -> str:
-    return f"{n / 2**30:.1f} GiB"
+    return f"{n / 2**30:.1f} GiB" if n >= 2**30 else f"{n / 2**20:.0f} MiB"
 
 
 def machine_memory_bytes() -> int:

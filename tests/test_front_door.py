@@ -304,3 +304,29 @@ def test_values_float32_cannot_hold_are_refused(scene_file, capsys, assignment, 
 def test_bounds_print_as_written(scene_file, capsys):
     code, _, err = main(capsys, "info", scene_file, "--set", "render.chunk=99999999999")
     assert code == 2 and "render.chunk: must be <= 16777216 (got 99999999999)" in one_line(err)
+
+
+def test_a_scene_too_big_for_the_machine_is_refused_with_its_estimate(
+    scene_file, tmp_path, capsys, monkeypatch
+):
+    monkeypatch.setattr("spectralgrad.renderer.render", _no_load)  # refused before any work
+    big = ["--width", "16384", "--height", "16384", "--set", "render.supersampling=16"]
+    out = tmp_path / "x.npy"
+    code, _, err = main(capsys, "render", scene_file, "-o", out, *big)
+    assert code == 2 and not out.exists()
+    assert re.search(
+        r"render: the estimated peak memory of this scene, [\d.]+ GiB, is more than "
+        r"this machine's [\d.]+ GiB",
+        one_line(err),
+    )
+    code, text, err = main(capsys, "info", scene_file, *big)
+    assert code == 0 and "GiB: render refuses it)" in text
+    # A texture layout too big to allocate is refused while loading, info included.
+    monkeypatch.setenv("SPECTRALGRAD_MAX_MEMORY", "0.001")
+    code, _, err = main(capsys, "info", scene_file, "--set", "render.texel_density=100")
+    assert code == 2
+    assert re.search(
+        r"render.texel_density: the lightmap would need 524,288 texels, about 32 MiB to lay "
+        r"out, more than half this machine's 1 MiB",
+        one_line(err),
+    )
