@@ -5,6 +5,12 @@
 Prints one table; `--json FILE` also writes the numbers. Times are wall-clock
 on this machine; the host sometimes gives only one core's worth of CPU, so
 compare numbers from the same run.
+
+`--grad` measures `jax.grad` of an image loss instead, per pass (the lightmap
+pass alone, the camera pass over fixed lit textures, and end to end), each in
+a fresh subprocess so that its peak RSS is its own:
+
+    .venv/bin/python experiments/bench_render.py configs/room.toml --grad
 """
 
 from __future__ import annotations
@@ -12,8 +18,11 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import os
 import resource
 import statistics
+import subprocess
+import sys
 import time
 
 import jax
@@ -32,7 +41,17 @@ def main(argv=None):
         action="store_true",
         help="also time the camera pass's nearest hit alone and the pass without specular",
     )
+    p.add_argument(
+        "--grad",
+        action="store_true",
+        help="time and measure the gradient of an image loss per pass (lightmap, camera, full)",
+    )
+    p.add_argument("--grad-case", choices=GRAD_CASES, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.grad_case:
+        return grad_case(args)
+    if args.grad:
+        return grad_table(args, argv if argv is not None else sys.argv[1:])
 
     t0 = time.perf_counter()
     import spectralgrad as sg
@@ -136,6 +155,111 @@ def breakdown(st, data, params, lightmap, timed) -> dict:
         "warm_primary_nearest_hit_s": timed(lambda: nearest(data, params)),
         "warm_camera_without_specular_s": timed(lambda: no_spec(data, params, lightmap)),
     }
+
+
+GRAD_CASES = ("lightmap", "camera", "full")
+
+
+def grad_table(args, argv) -> None:
+    """Run each gradient case in its own subprocess; print one table."""
+    rest = [a for a in argv if a not in ("--grad",)]
+    if "--json" in rest:  # the table's file, not the cases'
+        i = rest.index("--json")
+        del rest[i : i + 2]
+    results = {}
+    for case in GRAD_CASES:
+        out = subprocess.run(
+            [sys.executable, os.path.abspath(__file__), *rest, "--grad-case", case],
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout
+        results[case] = json.loads(out.strip().splitlines()[-1])
+    keys = list(results["full"])
+    width = max(map(len, keys))
+    print(f"{'':<{width}}  " + "  ".join(f"{c:>10}" for c in GRAD_CASES))
+    for k in keys:
+        cells = [results[c].get(k) for c in GRAD_CASES]
+        text = [f"{v:>10.4g}" if isinstance(v, float) else f"{v!s:>10}" for v in cells]
+        print(f"{k:<{width}}  " + "  ".join(text))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(results, f, indent=2)
+
+
+def grad_case(args) -> None:
+    """One gradient case: compile time, first call, warm gradient and warm
+    forward, peak RSS of this process; one JSON line on stdout."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    import spectralgrad as sg
+    from spectralgrad import renderer
+    from spectralgrad.scene import parse_assignment
+
+    overrides = [parse_assignment(s) for s in args.set]
+    if args.width:
+        overrides.append(("render.width", args.width))
+    if args.height:
+        overrides.append(("render.height", args.height))
+    scene = sg.load_scene(args.config, overrides)
+    st, data, params = scene.structure, scene.data, scene.params
+    rng = np.random.default_rng(0)
+    if args.grad_case == "lightmap":
+        shape = jax.eval_shape(functools.partial(renderer.lightmap_pass, st), data, params)
+        w = jnp.asarray(rng.uniform(0.5, 1.5, shape.xyz.shape), shape.xyz.dtype)
+
+        def forward(p):
+            return renderer.lightmap_pass(st, data, p).xyz
+
+    else:
+        w = jnp.asarray(
+            rng.uniform(0.5, 1.5, (st.height, st.width, 3)), params["camera"]["fov"].dtype
+        )
+        if args.grad_case == "camera":
+            fixed = renderer._lightmap_jit(st, data, params)
+
+            def forward(p):
+                return renderer.camera_only(st, data, p, fixed)
+
+        else:
+
+            def forward(p):
+                return renderer.render_image(st, data, p)
+
+    def loss(p):
+        return jnp.sum(w * forward(p) ** 2)
+
+    grad = jax.jit(jax.grad(loss))
+    fwd = jax.jit(forward)
+    t0 = time.perf_counter()
+    compiled = grad.lower(params).compile()
+    t_compile = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    jax.block_until_ready(compiled(params))
+    t_first = time.perf_counter() - t0
+    times = []
+    for _ in range(args.repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(compiled(params))
+        times.append(time.perf_counter() - t)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB -> MiB
+    jax.block_until_ready(fwd(params))
+    fwd_times = []
+    for _ in range(args.repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fwd(params))
+        fwd_times.append(time.perf_counter() - t)
+    row = {
+        "image": f"{st.width}x{st.height}",
+        "grad_compile_s": t_compile,
+        "grad_first_call_s": t_first,
+        "grad_warm_s": statistics.median(times),
+        "forward_warm_s": statistics.median(fwd_times),
+        "grad_over_forward": statistics.median(times) / statistics.median(fwd_times),
+        "peak_rss_mib": peak,
+    }
+    print(json.dumps(row))
 
 
 if __name__ == "__main__":
