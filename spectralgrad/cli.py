@@ -3,6 +3,7 @@
     spectralgrad render CONFIG -o OUT [--set KEY=VALUE ...] [--width W] [--height H] [--quiet]
     spectralgrad info CONFIG [--set KEY=VALUE ...]
     spectralgrad trace CONFIG -o paths.json [--set KEY=VALUE ...]
+    spectralgrad aim CONFIG --beam NAME --object PRISM [--wavelength NM]
     spectralgrad fit FIT_CONFIG -o DIR [--set KEY=VALUE ...] [--solver NAME] [--max-steps N]
 
 Every problem with the input prints one line naming the key or file and the
@@ -45,6 +46,14 @@ def _parser() -> argparse.ArgumentParser:
     t = sub.add_parser("trace", help="write every beam ray's path (events) to JSON")
     common(t)
     t.add_argument("-o", "--output", required=True, help="output file (.json)")
+    a = sub.add_parser(
+        "aim",
+        help="print the position/target that send a beam through a prism at minimum deviation",
+    )
+    common(a)
+    a.add_argument("--beam", required=True, help="the beam to aim (a [beams.NAME] table)")
+    a.add_argument("--object", required=True, help="the glass prism to aim it at")
+    a.add_argument("--wavelength", type=float, default=550.0, help="nm (default 550)")
     f = sub.add_parser(
         "fit",
         help="fit free scene parameters to target images (exit 3 if the solver did not "
@@ -116,6 +125,15 @@ def _trace(args) -> int:
     return 0
 
 
+def _aim(args) -> int:
+    from .aim import aim_lines
+    from .scene import load_scene
+
+    scene = load_scene(args.config, _overrides(args))
+    print(aim_lines(scene, args.beam, args.object, args.wavelength))
+    return 0
+
+
 def _fit(args) -> int:
     from .fitcli import run_fit
 
@@ -134,6 +152,8 @@ def main(argv=None) -> int:
             return _trace(args)
         if args.command == "fit":
             return _fit(args)
+        if args.command == "aim":
+            return _aim(args)
         return _info(args)
     except ConfigError as e:
         print(f"spectralgrad: error: {e}", file=sys.stderr)
