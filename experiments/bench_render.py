@@ -46,6 +46,9 @@ def main(argv=None):
         action="store_true",
         help="time and measure the gradient of an image loss per pass (lightmap, camera, full)",
     )
+    p.add_argument(
+        "--cases", default=",".join(GRAD_CASES), help="with --grad: which of lightmap,camera,full"
+    )
     p.add_argument("--grad-case", choices=GRAD_CASES, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.grad_case:
@@ -163,11 +166,13 @@ GRAD_CASES = ("lightmap", "camera", "full")
 def grad_table(args, argv) -> None:
     """Run each gradient case in its own subprocess; print one table."""
     rest = [a for a in argv if a not in ("--grad",)]
-    if "--json" in rest:  # the table's file, not the cases'
-        i = rest.index("--json")
-        del rest[i : i + 2]
+    for flag in ("--json", "--cases"):  # the table's options, not the cases'
+        if flag in rest:
+            i = rest.index(flag)
+            del rest[i : i + 2]
+    cases = [c for c in GRAD_CASES if c in args.cases.split(",")]
     results = {}
-    for case in GRAD_CASES:
+    for case in cases:
         out = subprocess.run(
             [sys.executable, os.path.abspath(__file__), *rest, "--grad-case", case],
             check=True,
@@ -175,11 +180,11 @@ def grad_table(args, argv) -> None:
             text=True,
         ).stdout
         results[case] = json.loads(out.strip().splitlines()[-1])
-    keys = list(results["full"])
+    keys = list(results[cases[-1]])
     width = max(map(len, keys))
-    print(f"{'':<{width}}  " + "  ".join(f"{c:>10}" for c in GRAD_CASES))
+    print(f"{'':<{width}}  " + "  ".join(f"{c:>10}" for c in cases))
     for k in keys:
-        cells = [results[c].get(k) for c in GRAD_CASES]
+        cells = [results[c].get(k) for c in cases]
         text = [f"{v:>10.4g}" if isinstance(v, float) else f"{v!s:>10}" for v in cells]
         print(f"{k:<{width}}  " + "  ".join(text))
     if args.json:
@@ -232,9 +237,9 @@ def grad_case(args) -> None:
 
     grad = jax.jit(jax.grad(loss))
     fwd = jax.jit(forward)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     compiled = grad.lower(params).compile()
-    t_compile = time.perf_counter() - t0
+    t_compile, c_compile = time.perf_counter() - t0, time.process_time() - c0
     t0 = time.perf_counter()
     jax.block_until_ready(compiled(params))
     t_first = time.perf_counter() - t0
@@ -253,6 +258,7 @@ def grad_case(args) -> None:
     row = {
         "image": f"{st.width}x{st.height}",
         "grad_compile_s": t_compile,
+        "grad_compile_cpu_s": c_compile,  # less sensitive to other load on the host
         "grad_first_call_s": t_first,
         "grad_warm_s": statistics.median(times),
         "forward_warm_s": statistics.median(fwd_times),

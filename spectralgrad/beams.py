@@ -624,7 +624,8 @@ def splat(data, texel_count: int, index, u, v, values, sigma: float, chunk: int 
 def median_filter(data, values):
     """A 3 x 3 median per channel over each triangle's texel grid (edges clamped)."""
     tri = data["texel_tri"]
-    rs, rt, base = data["res_s"][tri], data["res_t"][tri], data["offset"][tri]
+    rs, rt = data["res_s"][tri], data["res_t"][tri]
+    base = data["texel_base"] if "texel_base" in data else data["offset"][tri]  # two-sided
     local = jnp.arange(tri.shape[0], dtype=jnp.int32) - base
     i, j = local % rs, local // rs
     neighbours = []

@@ -160,9 +160,8 @@ def _first_hit(structure, data, world, origins, dirs, plane):
 def _shade_hit(structure, data, params, world, lightmap, folded, origins, dirs, hit):
     """XYZ of the surface each ray hits (0 where it hits nothing)."""
     idx = jnp.where(hit.valid, hit.index, 0)
-    ti, tw = geometry.texel_coordinates(
-        (data["res_s"], data["res_t"], data["offset"]), idx, hit.u, hit.v
-    )
+    tex = _texture_index(structure, data, world, idx, [dirs[:, c] for c in range(3)])
+    ti, tw = geometry.texel_coordinates(_texture_layout(structure, data), tex, hit.u, hit.v)
     xyz = jnp.einsum("rk,rkc->rc", tw, lightmap.xyz[ti])
     if structure.any_specular and structure.light_count:
         xyz = xyz + _specular(
@@ -176,6 +175,8 @@ def _specular(structure, data, params, world, lightmap, folded, origins, dirs, h
     lightmap's per-light visibility read at the hit's texels `ti` with weights `tw`."""
     idx = jnp.where(hit.valid, hit.index, 0)
     normal = shading_normal(world, idx, hit.u, hit.v, structure.any_smooth)
+    if structure.any_two_sided:  # the back side of a two-sided surface faces the viewer
+        normal = normal * _side(data, world.normal[idx], idx, dirs.T)[:, None]
     m = data["tri_material"][idx]
     vis = jnp.einsum("rk,rkl->rl", tw, lightmap.visibility[ti])
     colour = folded.specular[m]  # (R, L, 3)
@@ -190,6 +191,35 @@ def _specular(structure, data, params, world, lightmap, folded, origins, dirs, h
         [[colour[:, k, c] for c in range(3)] for k in range(structure.light_count)],
     )
     return jnp.stack(spec, axis=-1)
+
+
+def _side(data, face_normal, idx, d):
+    """-1 where a ray along `d` (3 components) sees a two-sided triangle `idx`
+    from behind (against its geometric normal `face_normal`, (R, 3)), else 1."""
+    behind = sum(face_normal[:, c] * d[c] for c in range(3)) > 0
+    return jnp.where(data["two_sided"][idx] & behind, -1, 1).astype(face_normal.dtype)
+
+
+def _texture_layout(structure, data):
+    """The texture layout the camera reads: with two-sided triangles, entry
+    `T + i` is triangle `i`'s back side (offset `back_offset`; see
+    `scene.two_sided_layout`)."""
+    layout = (data["res_s"], data["res_t"], data["offset"])
+    if not structure.any_two_sided:
+        return layout
+    return (
+        jnp.concatenate([data["res_s"], data["res_s"]]),
+        jnp.concatenate([data["res_t"], data["res_t"]]),
+        jnp.concatenate([data["offset"], data["back_offset"]]),
+    )
+
+
+def _texture_index(structure, data, world, idx, d):
+    """The `_texture_layout` entry a ray along `d` (3 components) reads on triangle `idx`."""
+    if not structure.any_two_sided:
+        return idx
+    back = _side(data, world.normal[idx], idx, d) < 0
+    return jnp.where(back, idx + data["offset"].shape[0], idx)
 
 
 def _specular_terms(structure, params, n, d, point, shininess, vis, colour):
@@ -526,7 +556,7 @@ def _sparse(shade_block, flag, positions, rays: int, dtype):
 
         return jax.lax.cond(b * per < count, run, skip, p)
 
-    values = jax.lax.map(one, (jnp.arange(blocks, dtype=jnp.int32), where))
+    values = jax.lax.map(jax.checkpoint(one), (jnp.arange(blocks, dtype=jnp.int32), where))
     return jnp.stack([c.reshape(-1) for c in values], axis=-1), where.reshape(-1)
 
 
@@ -632,7 +662,7 @@ def _pinhole_shader(structure, data, params, world, lightmap, folded, cull: int)
     cam = params["camera"]
     forward, right, up = basis = camera_basis(cam)
     eye = cam["position"]
-    layout = (data["res_s"], data["res_t"], data["offset"])
+    layout = _texture_layout(structure, data)
 
     def direction(x, y):
         d = [forward[c] + x * right[c] + y * up[c] for c in range(3)]
@@ -644,7 +674,8 @@ def _pinhole_shader(structure, data, params, world, lightmap, folded, cull: int)
         d = jnp.stack(direction(x, y), axis=-1)
         hit = raycast.pinhole_hit(eye, basis, x, y, d, world.tri, structure.ray_eps, candidates)
         idx = jnp.where(hit.valid, hit.index, 0)
-        row0, rs, fu, fv = geometry.texel_corners(layout, idx, hit.u, hit.v)
+        tex = _texture_index(structure, data, world, idx, [d[:, c] for c in range(3)])
+        row0, rs, fu, fv = geometry.texel_corners(layout, tex, hit.u, hit.v)
         valid = hit.valid
         fu0, fv0 = jnp.where(valid, 1 - fu, 0), 1 - fv
         corners = ((row0, fu0 * fv0), (row0 + 1, fu * fv0), (row0 + rs, fu0 * fv))
@@ -691,8 +722,13 @@ def _pinhole_shader(structure, data, params, world, lightmap, folded, cull: int)
             got = spec_inputs(hit, corners)
             d = direction(x, y)
             point = [eye[c] + hit.t * d[c] for c in range(3)]
+            normal = got["normal"]
+            if structure.any_two_sided:  # the back side of a two-sided surface faces the viewer
+                idx = jnp.where(hit.valid, hit.index, 0)
+                side = _side(data, world.normal[idx], idx, d)
+                normal = [c * side for c in normal]
             factors = _specular_factors(
-                structure, params, got["normal"], d, point, got["shininess"], got["vis"]
+                structure, params, normal, d, point, got["shininess"], got["vis"]
             )
             colour = got["colour"]
             return [sum(f * colour[3 * li + c] for li, f in enumerate(factors)) for c in range(3)]
@@ -731,7 +767,10 @@ def _pinhole_shader(structure, data, params, world, lightmap, folded, cull: int)
             extra = jax.lax.optimization_barrier(spec((hit, corners, x, y))) if specular else None
             return combine((rgb, extra)), hit
 
-        rgb, hit = jax.lax.map(one, (x, y, tests.order, tests.count))
+        # Under `jax.grad` each run is recomputed in the reverse pass instead of
+        # keeping its intermediates for every run (`jax.checkpoint`; the
+        # forward computation is unchanged).
+        rgb, hit = jax.lax.map(jax.checkpoint(one), (x, y, tests.order, tests.count))
         return tuple(coarse(c) for c in rgb), jax.tree_util.tree_map(coarse, hit)
 
     return shade_block

@@ -79,6 +79,7 @@ def _overrides(args) -> list:
 
 def _render(args) -> int:
     from . import io
+    from .checks import check_scene
     from .progress import Progress
     from .renderer import render
     from .scene import load_scene
@@ -87,6 +88,8 @@ def _render(args) -> int:
     out = io.check_output_path(args.output)
     with progress.step(f"loading {args.config}"):
         scene = load_scene(args.config, _overrides(args))
+    with progress.step("checking for light lost silently"):
+        check_scene(scene)
     with progress.step("rendering (compiles on first use)"):
         image = render(scene)
         image.block_until_ready()
@@ -96,10 +99,21 @@ def _render(args) -> int:
 
 
 def _info(args) -> int:
+    import warnings
+
+    from .checks import SceneWarning, check_scene
     from .scene import describe, load_scene
 
-    scene = load_scene(args.config, _overrides(args))
+    with warnings.catch_warnings():  # listed below instead
+        warnings.simplefilter("ignore", SceneWarning)
+        scene = load_scene(args.config, _overrides(args))
+        found = check_scene(scene, warn=False)
     print(describe(scene))
+    print(
+        "warnings:" + "".join(f"\n  {message}" for _, message in found)
+        if found
+        else "warnings: none"
+    )
     return 0
 
 
@@ -145,6 +159,11 @@ def main(argv=None) -> int:
     from .cache import enable_compilation_cache
 
     enable_compilation_cache()
+    import warnings
+
+    from .checks import show_one_line
+
+    warnings.showwarning = show_one_line  # a SceneWarning is one line on stderr
     try:
         if args.command == "render":
             return _render(args)

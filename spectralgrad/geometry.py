@@ -220,6 +220,16 @@ def primitive(kind: str, options: Mapping[str, object], where: str) -> Mesh:
     return _mesh([_box_side(1, 1) * [1.0, 0.0, 1.0]], ["face0"])
 
 
+def is_closed(mesh: Mesh) -> bool:
+    """Whether every edge of `mesh` (vertices compared by position) borders exactly
+    two triangles: a closed solid, whose inside no camera outside it sees."""
+    _, ids = np.unique(np.round(mesh.vertices, 9), axis=0, return_inverse=True)
+    f = np.asarray(ids).reshape(-1)[mesh.faces]
+    edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    return bool(len(counts)) and bool(np.all(counts == 2))
+
+
 def load_mesh(path: pathlib.Path, where: str) -> Mesh:
     """Load a triangle mesh from an OBJ, PLY, STL or GLB file.
 

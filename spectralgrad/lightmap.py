@@ -150,6 +150,8 @@ def compute_lightmap(structure, data, params, world: World, folded) -> Lightmap:
     """Light every texel (pure, jit-safe, chunked over texels)."""
     idx, s, t, points = texel_positions(data, world)
     normals = shading_normal(world, idx, s, t, structure.any_smooth)
+    if structure.any_two_sided:  # back-side texels face the other way
+        normals = jnp.where(data["texel_back"][:, None], -normals, normals)
     material = data["tri_material"][idx]
     n_lights = structure.light_count
 
@@ -164,5 +166,10 @@ def compute_lightmap(structure, data, params, world: World, folded) -> Lightmap:
         xyz = xyz + jnp.einsum("rl,rlc->rc", factor, folded.diffuse[m])
         return xyz, vis
 
-    xyz, vis = raycast.chunked_map(chunk, (idx, points, normals, material), structure.chunk)
+    # Under `jax.grad` a chunk is recomputed in the reverse pass rather than
+    # keeping its shadow rays' intermediates (`jax.checkpoint`; the forward
+    # computation is unchanged).
+    xyz, vis = raycast.chunked_map(
+        jax.checkpoint(chunk), (idx, points, normals, material), structure.chunk
+    )
     return Lightmap(xyz, vis)

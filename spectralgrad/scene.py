@@ -19,6 +19,7 @@ import copy
 import dataclasses
 import pathlib
 import tomllib
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -85,6 +86,9 @@ class Structure:
     pinhole_camera: bool = False
     sparse_camera: bool = False
     adaptive_requested: bool = False
+    # Per object, objects.NAME.two_sided: its triangles have a second set of
+    # texels for their back side (`two_sided_layout`).
+    object_two_sided: tuple[bool, ...] = ()
 
     @property
     def light_count(self) -> int:
@@ -105,6 +109,10 @@ class Structure:
     @property
     def any_specular(self) -> bool:
         return any(self.material_has_specular)
+
+    @property
+    def any_two_sided(self) -> bool:
+        return any(self.object_two_sided)
 
     @property
     def any_smooth(self) -> bool:
@@ -491,7 +499,7 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
     material_index = {m: i for i, m in enumerate(cfg["materials"])}
     tris, normals, tri_material, slices, surfaces = [], [], [], [], []
     r = cfg["render"]
-    tri_density, tri_max_res = [], []
+    tri_density, tri_max_res, two_sided = [], [], []
     params["objects"] = {}
     start = 0
     for name, obj in cfg["objects"].items():
@@ -530,6 +538,10 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
             surfaces.append(f"{name}.{group}")
         slices.append((start, start + len(local)))
         start += len(local)
+        two = obj["two_sided"]
+        if two is None:
+            two = obj["type"] == "quad" or (obj["type"] == "mesh" and not geometry.is_closed(mesh))
+        two_sided.append(bool(two))
         density, cap = _texel_settings(r, obj)
         tri_density.append(np.full(len(local), density))
         tri_max_res.append(np.full(len(local), cap))
@@ -565,6 +577,9 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
         "edges": grid.edges.astype(dtype),
         "xyz_to_rgb": np.asarray(observer.XYZ_TO_LINEAR_SRGB, dtype),
     }
+    if any(two_sided):
+        tri_two = np.concatenate([np.full(b - a, t) for t, (a, b) in zip(two_sided, slices)])
+        data.update(two_sided_layout(layout, tri_two, dtype))
     if accelerate:
         data["clusters"] = accel.build_clusters(world_tris)
     for name, mat in cfg["materials"].items():
@@ -609,7 +624,7 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
         object_slices=tuple(slices),
         object_smooth=tuple(o["smooth"] for o in cfg["objects"].values()),
         triangle_count=int(len(local_tris)),
-        texel_count=int(layout.count),
+        texel_count=int(data["texel_tri"].shape[0]),
         spectra=tuple(spectra),
         optics=optics,
         material_fluorescence=tuple(
@@ -622,13 +637,53 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
         pinhole_camera=pinhole,
         sparse_camera=pinhole and r["width"] * r["height"] >= SPARSE_CAMERA_FROM,
         adaptive_requested=r["adaptive_supersampling"],
+        object_two_sided=tuple(two_sided),
     )
     params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), params)
     data = {k: jnp.asarray(v) for k, v in data.items()}
     scene = Scene(structure, data, params, cfg, base_dir, tuple(surfaces))
     _check_reflectances(scene)
     _check_measured_fluorescence(scene)
+    from .checks import source_warnings  # deferred: checks imports the passes
+
+    for category, message in source_warnings(scene):
+        warnings.warn(message, category, stacklevel=2)
     return scene
+
+
+def two_sided_layout(layout, tri_two: np.ndarray, dtype) -> dict[str, np.ndarray]:
+    """Texels for the back sides of the triangles flagged in `tri_two` (T,) bool.
+
+    Each such triangle gets a copy of its texel grid after all front texels
+    (`layout.count` on); the lightmap pass lights a copy with the normal
+    reversed, and the camera reads it where it sees the triangle from behind.
+
+    **Returns:** the data arrays that replace `texel_tri` and `texel_st` (front
+    texels, then the copies) and add `two_sided` (T,) bool, `back_offset` (T,)
+    (a triangle's first back texel; its front offset if it has none),
+    `texel_back` (X,) bool and `texel_base` (X,): the first texel of the grid a
+    texel belongs to.
+    """
+    counts = layout.res_s.astype(np.int64) * layout.res_t
+    copied = np.where(tri_two, counts, 0)
+    back_offset = np.where(tri_two, layout.count + np.cumsum(copied) - copied, layout.offset)
+    if back_offset.max(initial=0) + counts.max(initial=0) > np.iinfo(np.int32).max:
+        raise ConfigError("objects", "two-sided texels need more than int32 can index")
+    front = np.arange(layout.count)
+    back = front[tri_two[layout.texel_tri]]
+    texel_tri = np.concatenate([layout.texel_tri, layout.texel_tri[back]])
+    texel_s = np.concatenate([layout.texel_s, layout.texel_s[back]])
+    texel_t = np.concatenate([layout.texel_t, layout.texel_t[back]])
+    is_back = np.arange(len(texel_tri)) >= layout.count
+    base = np.where(is_back, back_offset[texel_tri], layout.offset[texel_tri])
+    return {
+        "texel_tri": texel_tri.astype(np.int32),
+        "texel_st": np.stack([texel_s, texel_t], axis=-1).astype(dtype),
+        "two_sided": tri_two.astype(bool),
+        "back_offset": back_offset.astype(np.int32),
+        "texel_back": is_back,
+        "texel_base": base.astype(np.int32),
+    }
 
 
 def _check_reflectances(scene: Scene) -> None:

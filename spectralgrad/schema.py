@@ -230,8 +230,9 @@ RENDER = {
     ),
     "glass_bounces": Field(
         "int",
-        4,
-        "dielectric surfaces a camera ray passes through before it is dropped (black)",
+        8,
+        "dielectric surfaces a camera ray passes through before it is dropped (black;"
+        " `spectralgrad info` warns where that happens)",
         "",
         low=1,
         high=64,
@@ -409,6 +410,12 @@ OBJECT = {
     ),
     "rotation": Field("vec3", [0.0, 0.0, 0.0], "Euler angles about x, then y, then z", "degrees"),
     "smooth": Field("bool", False, "interpolate vertex normals instead of flat shading"),
+    "two_sided": Field(
+        "bool",
+        None,
+        "light and show both sides, each with its own texels (default: true for a quad and an"
+        " open mesh, false for closed solids)",
+    ),
     # The render's keys, checked the same way, with no default of their own.
     "texel_density": dataclasses.replace(
         RENDER["texel_density"],

@@ -1,0 +1,90 @@
+"""Warnings about light a scene loses silently (`spectralgrad.checks`)."""
+
+from __future__ import annotations
+
+import warnings
+
+import pytest
+
+import spectralgrad as sg
+from spectralgrad import checks
+from spectralgrad.cli import main
+from spectralgrad.scene import load_config, set_by_path
+
+SCENE = """
+[render]
+width = 24
+height = 16
+texel_density = 2.0
+[wavelengths]
+bins = 12
+[camera]
+position = [0.0, 6.0, 0.1]
+look_at = [0.0, 0.0, 0.0]
+[lights.lamp]
+position = [0.0, 3.0, 0.0]
+intensity = 20.0
+spectrum = { type = "gaussian", center = [900.0], width = [5.0], peak = [1.0] }
+[materials.grey]
+diffuse = 0.5
+[objects.floor]
+type = "cube"
+scale = 10.0
+position = [0.0, -5.0, 0.0]
+material = "grey"
+"""
+
+
+def _prism(**over):
+    cfg = load_config("configs/prism.toml")[0]
+    cfg = set_by_path(cfg, "render.width", 160)
+    cfg = set_by_path(cfg, "render.height", 120)
+    for key, value in over.items():
+        cfg = set_by_path(cfg, key, value)
+    return cfg
+
+
+def test_a_light_with_no_power_in_the_grid_warns_at_load(tmp_path, capsys):
+    path = tmp_path / "dark.toml"
+    path.write_text(SCENE)
+    with pytest.warns(checks.DarkSourceWarning, match=r"lights.lamp: its spectrum is zero"):
+        sg.load_scene(path)
+    # The command line: one line on stderr from render, a list in info.
+    with warnings.catch_warnings():
+        warnings.simplefilter("default")  # as outside pytest (which makes warnings errors)
+        assert main(["render", str(path), "-o", str(tmp_path / "a.npy"), "--quiet"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        "spectralgrad: warning: lights.lamp: its spectrum is zero in all of the wavelength "
+        "grid (360-780 nm)"
+    ]
+    assert main(["info", str(path)]) == 0
+    captured = capsys.readouterr()
+    assert captured.err == ""
+    assert "warnings:\n  lights.lamp: its spectrum is zero" in captured.out
+
+
+def test_glass_budget_warning_names_the_budget_that_draws_the_view():
+    # N-SF11 at the old default of 4: a sliver of the prism is black.
+    cfg = _prism(**{"render.glass_bounces": 4})
+    glass = cfg["materials"]["glass"]
+    del glass["base_index"], glass["index_coefficient"]
+    glass.update(index_model="sellmeier", glass="N-SF11")
+    found = checks.check_scene(sg.load_scene(cfg), warn=False)
+    assert [c for c, _ in found] == [checks.GlassBudgetWarning]
+    assert "render.glass_bounces = 4:" in found[0][1]
+    assert "render.glass_bounces = 5 draws them" in found[0][1]
+    # The default is enough for it.
+    cfg["render"].pop("glass_bounces")
+    assert checks.check_scene(sg.load_scene(cfg), warn=False) == []
+
+
+def test_a_beam_that_reaches_no_lit_surface_says_where_its_power_went():
+    cfg = _prism(**{"beams.sun.position": [20.0, 5.0, 5.0], "beams.sun.target": [30.0, 5.0, 5.0]})
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        found = checks.check_scene(sg.load_scene(cfg))
+    assert [c for c, _ in found] == [checks.BeamLostWarning]
+    assert found[0][1].startswith("beams.sun: no power reaches a lit surface: 100 % left the scene")
+    assert [w.category for w in caught] == [checks.BeamLostWarning]
+    assert checks.check_scene(sg.load_scene(_prism()), warn=False) == []
