@@ -199,6 +199,8 @@ class Scene:
     def object_texel_counts(self) -> dict[str, int]:
         """Lightmap texels per object, in config order; they sum to `texel_count`."""
         counts = np.asarray(self.data["res_s"], np.int64) * np.asarray(self.data["res_t"])
+        if "two_sided" in self.data:  # a back-side grid too
+            counts = counts * (1 + np.asarray(self.data["two_sided"], np.int64))
         return {
             name: int(counts[a:b].sum())
             for name, (a, b) in zip(self.structure.object_names, self.structure.object_slices)

@@ -102,8 +102,9 @@ def test_info_lists_structure_and_skipped_passes(scene_file, tmp_path):
     assert r.returncode == 0, r.stderr
     for text in [
         "triangles: 2",
-        "texels: 800\n",
-        "  floor: 800 (2 per unit, at most 512 per edge)",  # 10 x 10 quad: 2 x 20 x 20
+        "texels: 1600\n",
+        # A 10 x 10 quad, two-sided: 2 sides x 2 triangles x 20 x 20.
+        "  floor: 1600 (2 per unit, at most 512 per edge)",
         "wavelength bins: 12",
         "skip  shadow rays",
         "skip  beam pass",

@@ -80,8 +80,9 @@ def test_an_objects_texel_density_changes_only_its_own_texels():
         return plane_scene(**{"objects.box": box} | over)
 
     base = sg.load_scene(two_objects()).object_texel_counts()
-    # The 20 x 20 floor at the render's 4 per unit: two triangles of 80 x 80 texels.
-    assert base["floor"] == 2 * 80 * 80
+    # The 20 x 20 floor at the render's 4 per unit: two triangles of 80 x 80
+    # texels, on both sides of the (two-sided) quad.
+    assert base["floor"] == 2 * 2 * 80 * 80
     finer = sg.load_scene(two_objects(**{"objects.box.texel_density": 10.0}))
     counts = finer.object_texel_counts()
     assert counts["floor"] == base["floor"]
@@ -89,8 +90,8 @@ def test_an_objects_texel_density_changes_only_its_own_texels():
     assert finer.structure.texel_count == sum(counts.values())
     capped = sg.load_scene(two_objects(**{"objects.floor.max_texture_resolution": 16}))
     counts = capped.object_texel_counts()
-    assert counts == {"floor": 2 * 16 * 16, "box": base["box"]}
-    assert capped.structure.texel_count == 2 * 16 * 16 + base["box"]
+    assert counts == {"floor": 2 * 2 * 16 * 16, "box": base["box"]}
+    assert capped.structure.texel_count == 2 * 2 * 16 * 16 + base["box"]
     # An override at the render's own values changes nothing.
     same = sg.load_scene(
         two_objects(**{"objects.box.texel_density": 4.0, "objects.box.max_texture_resolution": 512})

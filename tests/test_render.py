@@ -153,7 +153,7 @@ def test_the_floors_own_density_gives_the_analytic_irradiance_under_a_coarse_ren
     """The per-pixel Lambert check above, with the fine texels on the floor alone."""
     over = {"render.texel_density": 1.0, "render.shadows": False}
     fine = sg.load_scene(plane_scene(**over, **{"objects.floor.texel_density": 16.0}))
-    assert fine.object_texel_counts()["floor"] == 2 * 320 * 320
+    assert fine.object_texel_counts()["floor"] == 2 * 2 * 320 * 320  # two-sided quad
     coarse = sg.load_scene(plane_scene(**over))
     n = 32
     half = np.tan(np.radians(30.0))
@@ -193,12 +193,14 @@ def test_a_uniformly_lit_floor_is_exact_at_any_objects_density():
         scene = sg.load_scene(cfg)
         side = max(2, int(np.ceil(20 * floor)))
         assert scene.object_texel_counts() == {
-            "floor": 2 * side**2,
+            "floor": 2 * 2 * side**2,  # two-sided quad
             "box": 12 * max(2, int(np.ceil(cube))) ** 2,
         }
         expected = 0.5 * 2.0 * _y_of_constant(scene) * 2 / np.sqrt(5)
         y, _ = _texel_luminance(scene)
-        np.testing.assert_allclose(y[np.asarray(scene.data["texel_tri"]) < 2], expected, rtol=1e-12)
+        lit = np.asarray(scene.data["texel_tri"]) < 2
+        lit &= ~np.asarray(scene.data["texel_back"])  # the floor's upper side
+        np.testing.assert_allclose(y[lit], expected, rtol=1e-12)
         image = np.asarray(sg.render(scene))  # the camera sees only the floor
         y = np.asarray(observer.linear_srgb_to_xyz(image))[..., 1]
         np.testing.assert_allclose(y, expected, rtol=1e-12)
