@@ -175,7 +175,10 @@ def test_a_beam_dark_everywhere_traces_nothing(tmp_path):
     csv.write_text("wavelength_nm,power\n800,1\n900,1\n")
     cfg = _beam_scene()
     cfg["beams"]["sun"]["spectrum"] = {"type": "csv", "file": str(csv)}
-    scene = sg.load_scene(cfg)
+    from spectralgrad.checks import DarkSourceWarning
+
+    with pytest.warns(DarkSourceWarning, match="beams.sun: its spectrum is zero"):
+        scene = sg.load_scene(cfg)
     assert scene.structure.optics.beam_bins == ((),)
     assert "0 ray-wavelengths" in _beam_line(scene)
     assert "beam sun: 0 of 6 bins (6 dark, dropped)" in describe(scene)
