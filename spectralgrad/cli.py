@@ -4,6 +4,7 @@
                                [--quiet]
     spectralgrad info CONFIG [--set KEY=VALUE ...] [--width W] [--height H]
     spectralgrad trace CONFIG -o paths.json [--set KEY=VALUE ...]
+    spectralgrad aim CONFIG --beam NAME --object PRISM [--wavelength NM]
     spectralgrad fit FIT_CONFIG -o DIR [--set KEY=VALUE ...] [--solver NAME] [--max-steps N]
     spectralgrad view CONFIG [--set KEY=VALUE ...] [--host 127.0.0.1] [--port 8080]
 
@@ -73,6 +74,14 @@ def _parser() -> argparse.ArgumentParser:
     t = sub.add_parser("trace", help="write every beam ray's path (events) to JSON")
     common(t)
     t.add_argument("-o", "--output", required=True, help="output file (.json)")
+    a = sub.add_parser(
+        "aim",
+        help="print the position/target that send a beam through a prism at minimum deviation",
+    )
+    common(a)
+    a.add_argument("--beam", required=True, help="the beam to aim (a [beams.NAME] table)")
+    a.add_argument("--object", required=True, help="the glass prism to aim it at")
+    a.add_argument("--wavelength", type=float, default=550.0, help="nm (default 550)")
     f = sub.add_parser(
         "fit",
         help="fit free scene parameters to target images (exit 3 if the solver did not "
@@ -110,6 +119,7 @@ def _overrides(args) -> list:
 
 def _render(args) -> int:
     from . import io
+    from .diagnostics import check_scene
     from .progress import Progress
     from .renderer import render
     from .scene import check_memory, load_scene
@@ -127,6 +137,8 @@ def _render(args) -> int:
     spectral = scene.config["output"]["spectral"]
     if spectral:
         io.check_spectral_path(out)
+    with progress.step("checking for light lost silently"):
+        check_scene(scene)
     with progress.step("rendering (compiles on first use)"):
         image = render(scene)
         image.block_until_ready()
@@ -140,10 +152,19 @@ def _render(args) -> int:
 
 
 def _info(args) -> int:
+    import warnings
+
+    from .diagnostics import SceneWarning, check_scene
     from .scene import describe, load_scene
 
-    scene = load_scene(args.config, _overrides(args))
+    with warnings.catch_warnings():  # listed below instead
+        warnings.simplefilter("ignore", SceneWarning)
+        scene = load_scene(args.config, _overrides(args))
+        found = check_scene(scene, warn=False)
     text = describe(scene)
+    text += "\nwarnings:" + (
+        "".join(f"\n  {message}" for _, message in found) if found else " none"
+    )
     interrupt.check()
     print(text)
     sys.stdout.flush()  # a closed pipe shows here, inside main's handlers
@@ -174,6 +195,15 @@ def _trace(args) -> int:
     return 0
 
 
+def _aim(args) -> int:
+    from .aim import aim_lines
+    from .scene import load_scene
+
+    scene = load_scene(args.config, _overrides(args))
+    print(aim_lines(scene, args.beam, args.object, args.wavelength))
+    return 0
+
+
 def _fit(args) -> int:
     from .fitcli import run_fit
 
@@ -201,8 +231,12 @@ def main(argv=None) -> int:
 
 
 def _run(args) -> int:
-    from .cache import enable_compilation_cache
+    import warnings
 
+    from .cache import enable_compilation_cache
+    from .diagnostics import show_one_line
+
+    warnings.showwarning = show_one_line  # a SceneWarning is one line on stderr
     try:
         enable_compilation_cache()
         if args.command == "render":
@@ -213,6 +247,8 @@ def _run(args) -> int:
             return _fit(args)
         if args.command == "view":
             return _view(args)
+        if args.command == "aim":
+            return _aim(args)
         return _info(args)
     except ConfigError as e:
         print(f"spectralgrad: error: {e}", file=sys.stderr)

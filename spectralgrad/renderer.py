@@ -17,8 +17,8 @@ import numpy as np
 
 from .beams import beam_light, check_dark_bins
 from .camera import camera_pass
-from .direct import exact_fold
 from .checks import check_params
+from .direct import exact_fold
 from .lightmap import Lightmap, compute_lightmap
 from .materials import evaluate_spectra, fold
 from .world import build_world

@@ -21,6 +21,7 @@ import math
 import os
 import pathlib
 import tomllib
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -90,6 +91,9 @@ class Structure:
     # render.direct_light, and for "exact" the 1 nm grid of the fold (direct.fine_grid).
     direct_light: str = "bins"
     fine_grid: WavelengthGrid | None = None
+    # Per object, objects.NAME.two_sided: its triangles have a second set of
+    # texels for their back side (`two_sided_layout`).
+    object_two_sided: tuple[bool, ...] = ()
 
     @property
     def light_count(self) -> int:
@@ -110,6 +114,10 @@ class Structure:
     @property
     def any_specular(self) -> bool:
         return any(self.material_has_specular)
+
+    @property
+    def any_two_sided(self) -> bool:
+        return any(self.object_two_sided)
 
     @property
     def any_smooth(self) -> bool:
@@ -200,6 +208,8 @@ class Scene:
     def object_texel_counts(self) -> dict[str, int]:
         """Lightmap texels per object, in config order; they sum to `texel_count`."""
         counts = np.asarray(self.data["res_s"], np.int64) * np.asarray(self.data["res_t"])
+        if "two_sided" in self.data:  # a back-side grid too
+            counts = counts * (1 + np.asarray(self.data["two_sided"], np.int64))
         return {
             name: int(counts[a:b].sum())
             for name, (a, b) in zip(self.structure.object_names, self.structure.object_slices)
@@ -530,7 +540,7 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
     material_index = {m: i for i, m in enumerate(cfg["materials"])}
     tris, normals, tri_material, slices, surfaces = [], [], [], [], []
     r = cfg["render"]
-    tri_density, tri_max_res = [], []
+    tri_density, tri_max_res, two_sided = [], [], []
     params["objects"] = {}
     start = 0
     for name, obj in cfg["objects"].items():
@@ -570,6 +580,10 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
             surfaces.append(f"{name}.{group}")
         slices.append((start, start + len(local)))
         start += len(local)
+        two = obj["two_sided"]
+        if two is None:
+            two = obj["type"] == "quad" or (obj["type"] == "mesh" and not geometry.is_closed(mesh))
+        two_sided.append(bool(two))
         density, cap = _texel_settings(r, obj)
         tri_density.append(np.full(len(local), density))
         tri_max_res.append(np.full(len(local), cap))
@@ -624,6 +638,9 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
         "edges": grid.edges.astype(dtype),
         "xyz_to_rgb": np.asarray(to_output, dtype),
     }
+    if any(two_sided):
+        tri_two = np.concatenate([np.full(b - a, t) for t, (a, b) in zip(two_sided, slices)])
+        data.update(two_sided_layout(layout, tri_two, dtype))
     if accelerate:
         data["clusters"] = accel.build_clusters(world_tris)
     for name, mat in cfg["materials"].items():
@@ -679,7 +696,7 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
         object_slices=tuple(slices),
         object_smooth=tuple(o["smooth"] for o in cfg["objects"].values()),
         triangle_count=int(len(local_tris)),
-        texel_count=int(layout.count),
+        texel_count=int(data["texel_tri"].shape[0]),
         spectra=tuple(spectra),
         optics=optics,
         material_fluorescence=tuple(
@@ -694,6 +711,7 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
         adaptive_requested=r["adaptive_supersampling"],
         direct_light=r["direct_light"],
         fine_grid=fine,
+        object_two_sided=tuple(two_sided),
     )
     _check_range(params, dtype)
     params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), params)
@@ -701,6 +719,10 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
     scene = Scene(structure, data, params, cfg, base_dir, tuple(surfaces))
     _check_reflectances(scene)
     _check_measured_fluorescence(scene)
+    from .diagnostics import source_warnings  # deferred: diagnostics imports the passes
+
+    for category, message in source_warnings(scene):
+        warnings.warn(message, category, stacklevel=2)
     return scene
 
 
@@ -736,6 +758,41 @@ def _check_range(params: dict, dtype: np.dtype, prefix: str = "") -> None:
                 '= "float64" or use smaller units',
                 np.asarray(value, np.float64).reshape(-1)[np.argmax(big.reshape(-1))],
             )
+
+
+def two_sided_layout(layout, tri_two: np.ndarray, dtype) -> dict[str, np.ndarray]:
+    """Texels for the back sides of the triangles flagged in `tri_two` (T,) bool.
+
+    Each such triangle gets a copy of its texel grid after all front texels
+    (`layout.count` on); the lightmap pass lights a copy with the normal
+    reversed, and the camera reads it where it sees the triangle from behind.
+
+    **Returns:** the data arrays that replace `texel_tri` and `texel_st` (front
+    texels, then the copies) and add `two_sided` (T,) bool, `back_offset` (T,)
+    (a triangle's first back texel; its front offset if it has none),
+    `texel_back` (X,) bool and `texel_base` (X,): the first texel of the grid a
+    texel belongs to.
+    """
+    counts = layout.res_s.astype(np.int64) * layout.res_t
+    copied = np.where(tri_two, counts, 0)
+    back_offset = np.where(tri_two, layout.count + np.cumsum(copied) - copied, layout.offset)
+    if back_offset.max(initial=0) + counts.max(initial=0) > np.iinfo(np.int32).max:
+        raise ConfigError("objects", "two-sided texels need more than int32 can index")
+    front = np.arange(layout.count)
+    back = front[tri_two[layout.texel_tri]]
+    texel_tri = np.concatenate([layout.texel_tri, layout.texel_tri[back]])
+    texel_s = np.concatenate([layout.texel_s, layout.texel_s[back]])
+    texel_t = np.concatenate([layout.texel_t, layout.texel_t[back]])
+    is_back = np.arange(len(texel_tri)) >= layout.count
+    base = np.where(is_back, back_offset[texel_tri], layout.offset[texel_tri])
+    return {
+        "texel_tri": texel_tri.astype(np.int32),
+        "texel_st": np.stack([texel_s, texel_t], axis=-1).astype(dtype),
+        "two_sided": tri_two.astype(bool),
+        "back_offset": back_offset.astype(np.int32),
+        "texel_back": is_back,
+        "texel_base": base.astype(np.int32),
+    }
 
 
 def _check_reflectances(scene: Scene) -> None:
