@@ -435,8 +435,8 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded):
     dtype = world.tri.dtype
     adaptive = structure.adaptive_supersampling
 
-    def shader(cull):
-        return _pinhole_shader(structure, data, params, world, lightmap, folded, cull)
+    def shader(cull, trace=True):
+        return _pinhole_shader(structure, data, params, world, lightmap, folded, cull, trace)
 
     grid = 1 if adaptive else ss  # rays per pixel along each axis in the first loop
     tiles = _Tiles(width * grid, height * grid)
@@ -445,15 +445,14 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded):
         col, row = tiles.col_row(ray)
         return (col.astype(dtype) + 0.5) / grid, (row.astype(dtype) + 0.5) / grid
 
-    rgb, hit = _run_blocks(shader(tiles.per), tiles, structure.chunk, xy)
-    if adaptive:
-        # edge_pixels in tile order; written by one scatter, so that the prefix
-        # sum of _compact reads it instead of recomputing it in its levels.
-        index = tiles.to_grid(hit.index)  # (H, W), -1 for none
-        surface = jnp.where(index >= 0, data["surface"][jnp.maximum(index, 0)], -1)
+    # With the sparse loop, shadow-edge rays are shaded again in a loop of
+    # their own (below); otherwise a tile with one traces them in place.
+    sparse = structure.sparse_camera
+    rgb, (hit, flag) = _run_blocks(shader(tiles.per, not sparse), tiles, structure.chunk, xy)
+    per, n = tiles.per, tiles.n
+    if adaptive or (sparse and structure.pixel_shadows):
         # Packed in Z order of the tiles, so that a run of consecutive edge
         # pixels covers a compact patch of tiles (fewer triangles to test).
-        per, n = tiles.per, tiles.n
         z = _z_order(tiles.nx, tiles.ny)  # slot -> tile
         z_of = jnp.asarray(np.argsort(z).astype(np.int32))  # tile -> slot
         z = jnp.asarray(z)
@@ -461,6 +460,12 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded):
         def ray_of(p):  # slot-order entry -> tile-order ray
             return z[p // per] * per + p % per
 
+    edge = None
+    if adaptive:
+        # edge_pixels in tile order; written by one scatter, so that the prefix
+        # sum of _compact reads it instead of recomputing it in its levels.
+        index = tiles.to_grid(hit.index)  # (H, W), -1 for none
+        surface = jnp.where(index >= 0, data["surface"][jnp.maximum(index, 0)], -1)
         changes = tiles.from_grid(_surface_changes(surface), False).reshape(-1, per)[z]
         col, row, inside = _vertex_pixels(world.tri, cam, width, height)
         at = tiles.ray_at(col, row)
@@ -475,6 +480,22 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded):
             return col.astype(dtype)[:, None] + sub_x, row.astype(dtype)[:, None] + sub_y
 
         values, where = _sparse(shader(_CULL_RAYS), edge, subpixels, ss * ss, dtype)
+        where = jnp.where(where < n, ray_of(jnp.minimum(where, n - 1)), n)
+        rgb = rgb.at[where].set(values, mode="drop")
+    if sparse and structure.pixel_shadows:
+        # Shadow-edge rays the supersampling loop did not shade: their own
+        # shadow rays, one loop iteration per block of them.
+        own = flag.reshape(-1, per)[z].reshape(-1)
+        if edge is not None:
+            own = own & ~edge
+
+        def centres(p):
+            col, row = tiles.col_row(ray_of(p))
+            return ((col.astype(dtype) + 0.5) / grid)[:, None], ((row.astype(dtype) + 0.5) / grid)[
+                :, None
+            ]
+
+        values, where = _sparse(shader(_CULL_RAYS), own, centres, 1, dtype)
         where = jnp.where(where < n, ray_of(jnp.minimum(where, n - 1)), n)
         rgb = rgb.at[where].set(values, mode="drop")
     image = tiles.to_grid(rgb)  # (H grid, W grid, 3)
@@ -518,7 +539,7 @@ def _sparse(shade_block, flag, positions, rays: int, dtype):
 
         def run(p):
             px, py = positions(jnp.minimum(p, n - 1))
-            rgb, _ = shade_block((px.reshape(1, -1), py.reshape(1, -1)))
+            rgb = shade_block((px.reshape(1, -1), py.reshape(1, -1)))[0]
             return tuple(c.reshape(per, rays).mean(axis=1) for c in rgb)
 
         def skip(p):
@@ -584,7 +605,9 @@ def _run_blocks(shade_block, tiles: _Tiles, chunk: int, pixel_xy):
     gives (k, size) arrays, so nothing is copied between them; blocks bound the
     memory those arrays take.
 
-    **Returns:** `(rgb, hit)`: (n, 3) linear sRGB and the (n,) `raycast.Hit`.
+    **Returns:** `(rgb, (hit, flag))`: (n, 3) linear sRGB, the (n,)
+    `raycast.Hit` and the (n,) shadow-edge flags (None without
+    `structure.pixel_shadows`; see `_pinhole_shader`).
     """
     n, t = tiles.n, tiles.count
     n_chunks = -(-n // chunk)
@@ -595,11 +618,11 @@ def _run_blocks(shade_block, tiles: _Tiles, chunk: int, pixel_xy):
     ray = tile[:, None] * tiles.per + jnp.arange(tiles.per, dtype=jnp.int32)
     ray = ray.reshape(n_blocks, k, per_chunk * tiles.per)
     if n_blocks == 1:
-        rgb, hit = shade_block(pixel_xy(ray[0]))
+        rgb, hit, flag = shade_block(pixel_xy(ray[0]))
     else:
-        rgb, hit = jax.lax.map(lambda r: shade_block(pixel_xy(r)), ray)
+        rgb, hit, flag = jax.lax.map(lambda r: shade_block(pixel_xy(r)), ray)
     rgb = jnp.stack([c.reshape(-1)[:n] for c in rgb], axis=-1)
-    return rgb, jax.tree_util.tree_map(lambda a: a.reshape(-1)[:n], hit)
+    return rgb, jax.tree_util.tree_map(lambda a: a.reshape(-1)[:n], (hit, flag))
 
 
 def _divisor_at_most(size: int, target: int) -> int:
@@ -607,12 +630,22 @@ def _divisor_at_most(size: int, target: int) -> int:
     return max(d for d in range(1, min(size, target) + 1) if size % d == 0)
 
 
-def _pinhole_shader(structure, data, params, world, lightmap, folded, cull: int):
+def _pinhole_shader(structure, data, params, world, lightmap, folded, cull: int, trace=True):
     """The pinhole pass's shading of one block of camera rays.
 
     Returns `shade_block((px, py))`: from (k, size) continuous pixel positions
-    (pixel centres at +0.5), `(rgb, hit)`: a tuple of 3 (k, size) linear sRGB
-    channels and the (k, size) `raycast.Hit`.
+    (pixel centres at +0.5), `(rgb, hit, flag)`: a tuple of 3 (k, size) linear
+    sRGB channels, the (k, size) `raycast.Hit` and the (k, size) shadow-edge
+    flags (None without `structure.pixel_shadows`).
+
+    **Pixel shadows.** With `structure.pixel_shadows`, a ray is flagged where
+    one of its four texel taps is `Lightmap.near_edge`. With `trace`, a run
+    with a flagged ray traces one shadow ray per light from each ray's own
+    hit point (under a `lax.cond`, `_own_shadows`), and a flagged ray's
+    colour takes that visibility in place of the texels' for each light's
+    diffuse and specular terms; without `trace` the flags are only returned
+    (the pass shades those rays again in a loop of their own). Flags depend
+    on the texels' visibility, that is on geometry and light positions only.
 
     The block goes in runs of `cull` consecutive rays (about: a divisor of
     `size`), one loop iteration each, small enough that a run's arrays stay in
@@ -685,10 +718,13 @@ def _pinhole_shader(structure, data, params, world, lightmap, folded, cull: int)
         return jax.lax.optimization_barrier(got)  # gathers apart from the arithmetic
 
     def spec(args):
-        hit, corners, x, y = args
+        hit, corners, x, y, own = args
 
         def run(_):
             got = spec_inputs(hit, corners)
+            if own is not None:
+                flag, vis = own
+                got["vis"] = [jnp.where(flag, v, t) for v, t in zip(vis, got["vis"])]
             d = direction(x, y)
             point = [eye[c] + hit.t * d[c] for c in range(3)]
             factors = _specular_factors(
@@ -701,6 +737,29 @@ def _pinhole_shader(structure, data, params, world, lightmap, folded, cull: int)
             return run(None)
         shows = jnp.any(hit.valid & has_specular[jnp.where(hit.valid, hit.index, 0)])
         return jax.lax.cond(shows, run, lambda _: [jnp.zeros_like(x) for _ in range(3)], None)
+
+    pixel = structure.pixel_shadows
+    if pixel:
+        # Each light's diffuse colour (the texel colour's `C @ (Kd * I_l)`), linear sRGB.
+        diffuse = jnp.einsum("rc,mlc->mlr", data["xyz_to_rgb"], folded.diffuse)
+        per_tri["diffuse"] = diffuse[m_t].reshape(-1, 3 * n_lights).T  # (3L, T)
+        edge_row = 3 + 2 * n_lights
+
+    def edge_flag(hit, corners):
+        return hit.valid & (sum(table[edge_row][i] for i, _ in corners) > 0)
+
+    def own_shadows(args):
+        hit, corners, x, y, flag, rgb = args
+
+        def run(_):
+            return _own_shadows(
+                structure, params, world, table, per_tri, hit, corners, direction(x, y), flag, rgb
+            )
+
+        def skip(_):
+            return rgb, [jnp.ones_like(x) for _ in range(n_lights)]
+
+        return jax.lax.cond(jnp.any(flag), run, skip, None)
 
     def combine(args):
         rgb, extra = args
@@ -728,13 +787,67 @@ def _pinhole_shader(structure, data, params, world, lightmap, folded, cull: int)
             candidates = tests._replace(order=order, count=count)
             hit, corners = jax.lax.optimization_barrier(visible((x, y, candidates)))
             rgb = jax.lax.optimization_barrier(fetch(corners))
-            extra = jax.lax.optimization_barrier(spec((hit, corners, x, y))) if specular else None
-            return combine((rgb, extra)), hit
+            flag = edge_flag(hit, corners) if pixel else None
+            own = None
+            if pixel and trace:
+                rgb, vis = own_shadows((hit, corners, x, y, flag, rgb))
+                own = (flag, vis)
+            extra = None
+            if specular:
+                extra = jax.lax.optimization_barrier(spec((hit, corners, x, y, own)))
+            return combine((rgb, extra)), hit, flag
 
-        rgb, hit = jax.lax.map(one, (x, y, tests.order, tests.count))
-        return tuple(coarse(c) for c in rgb), jax.tree_util.tree_map(coarse, hit)
+        rgb, hit, flag = jax.lax.map(one, (x, y, tests.order, tests.count))
+        hit, flag = jax.tree_util.tree_map(coarse, (hit, flag))
+        return tuple(coarse(c) for c in rgb), hit, flag
 
     return shade_block
+
+
+def _own_shadows(structure, params, world, table, per_tri, hit, corners, d, flag, rgb):
+    """Pixel shadows of a run of rays: the flagged rays' colour with their own
+    visibility, and that visibility per light.
+
+    From each ray's hit point, one shadow ray per light (`raycast.occluded`
+    over every triangle, offset along the geometric normal to the light's
+    side, as the lightmap pass offsets a texel's: see `lightmap.light_factors`;
+    no triangle is glass in a pinhole pass). The texels' colour holds each
+    light's `D_l * unshadowed_l * visibility_l`, interpolated; a flagged ray
+    swaps that term for `D_l * interp(unshadowed_l) * own visibility_l`, so
+    that the smooth part of the light (the cosine and falloff) stays the
+    texels', and where the ray's own visibility equals all four taps' the
+    colour is unchanged (to rounding).
+
+    **Returns:** `(rgb, visibility)`: 3 and L arrays like `x`'s.
+    """
+    from .lightmap import light_directions
+
+    n_lights, eps = structure.light_count, structure.ray_eps
+    idx = jnp.where(hit.valid, hit.index, 0)
+    eye = params["camera"]["position"]
+    point = jnp.stack([eye[c] + hit.t * d[c] for c in range(3)], axis=-1)
+    dirs, dist, _ = light_directions(structure, params, point)
+    gn = world.normal[idx]
+    side = jnp.sign(jnp.einsum("rc,rlc->rl", gn, dirs))
+    vis, lit = [], []
+    for li in range(n_lights):
+        blocked = raycast.occluded(
+            point + gn * (side[:, li, None] * eps),
+            dirs[:, li],
+            dist[:, li] - 2 * eps,
+            world.tri,
+            eps,
+            skip=idx,
+        )
+        own = jnp.where(blocked, 0.0, 1.0).astype(rgb[0].dtype)
+        free, shown = 3 + n_lights + li, 3 + li
+        unshadowed = sum(w * table[free][i] for i, w in corners)
+        texels = sum(w * table[free][i] * table[shown][i] for i, w in corners)
+        vis.append(own)
+        lit.append(own * unshadowed - texels)
+    colour = [c[idx] for c in per_tri["diffuse"]]
+    new = [rgb[c] + sum(colour[3 * li + c] * lit[li] for li in range(n_lights)) for c in range(3)]
+    return [jnp.where(flag, new[c], rgb[c]) for c in range(3)], vis
 
 
 def _shading_normal(per_tri, idx, u, v):

@@ -33,11 +33,18 @@ class Lightmap(NamedTuple):
     - `visibility`: (X, L) the fraction of each light that reaches the texel.
     - `planar`: optional (3 + L, X) copy of both, channel-major, the colour in
       linear sRGB (see `table`).
+    - `unshadowed`: optional (X, L) each light's diffuse factor without its
+      shadow, `max(0, N.L) * falloff`; kept with `render.pixel_shadows`.
+    - `near_edge`: optional (X,) 1 where a light's visibility differs between
+      the texel and one of its 8 neighbours in its triangle's grid, else 0;
+      kept with `render.pixel_shadows`.
     """
 
     xyz: jax.Array
     visibility: jax.Array
     planar: jax.Array | None = None
+    unshadowed: jax.Array | None = None
+    near_edge: jax.Array | None = None
 
     def table(self, xyz_to_rgb) -> jax.Array:
         """(3 + L, X): each texel's colour in linear sRGB (`xyz_to_rgb @ xyz`)
@@ -53,7 +60,10 @@ class Lightmap(NamedTuple):
         if self.planar is not None:
             return self.planar
         rgb = jnp.asarray(xyz_to_rgb, self.xyz.dtype) @ self.xyz.T
-        return jnp.concatenate([rgb, self.visibility.T], axis=0)
+        rows = [rgb, self.visibility.T]
+        if self.unshadowed is not None:  # (2L + 4, X): then `unshadowed`, `near_edge`
+            rows += [self.unshadowed.T, self.near_edge[None]]
+        return jnp.concatenate(rows, axis=0)
 
 
 def _safe_norm(v):
@@ -165,4 +175,36 @@ def compute_lightmap(structure, data, params, world: World, folded) -> Lightmap:
         return xyz, vis
 
     xyz, vis = raycast.chunked_map(chunk, (idx, points, normals, material), structure.chunk)
-    return Lightmap(xyz, vis)
+    if not structure.pixel_shadows:
+        return Lightmap(xyz, vis)
+    dirs, _, fall = light_directions(structure, params, points)
+    unshadowed = jnp.maximum(jnp.einsum("rc,rlc->rl", normals, dirs), 0) * fall
+    return Lightmap(xyz, vis, unshadowed=unshadowed, near_edge=near_edge(data, vis))
+
+
+def near_edge(data, visibility):
+    """(X,) 1 where some light's visibility differs between a texel and one of
+    its 8 neighbours in its triangle's grid (no gradient), else 0.
+
+    What the camera pass's `render.pixel_shadows` rule reads at a ray's four
+    texel taps: a flag at any of them says that some texel of the 4 x 4 block
+    around the ray's bilinear cell disagrees, so a shadow edge may cross the
+    cell, including the corner of a shadow that covers none of the cell's own
+    four texels (one that stays between the texels of a 4 x 4 block, narrower
+    than a texel in both directions, can still be missed).
+    """
+    vis = jax.lax.stop_gradient(visibility)
+    tri = data["texel_tri"]
+    rs, rt = data["res_s"][tri], data["res_t"][tri]
+    k = jnp.arange(tri.shape[0], dtype=jnp.int32)
+    q = k - data["offset"][tri]
+    i, j = q % rs, q // rs
+    flag = jnp.zeros(tri.shape, bool)
+    for dj in (-1, 0, 1):
+        for di in (-1, 0, 1):
+            if (di, dj) == (0, 0):
+                continue
+            ok = (i + di >= 0) & (i + di < rs) & (j + dj >= 0) & (j + dj < rt)
+            other = vis[jnp.where(ok, k + dj * rs + di, k)]
+            flag = flag | (ok & jnp.any(other != vis, axis=-1))
+    return flag.astype(visibility.dtype)

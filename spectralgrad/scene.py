@@ -85,6 +85,8 @@ class Structure:
     pinhole_camera: bool = False
     sparse_camera: bool = False
     adaptive_requested: bool = False
+    # render.pixel_shadows (see `pixel_shadows`).
+    pixel_shadows_requested: bool = False
 
     @property
     def light_count(self) -> int:
@@ -94,6 +96,17 @@ class Structure:
     def adaptive_supersampling(self) -> bool:
         """The camera supersamples only pixels at geometric edges."""
         return self.sparse_camera and self.adaptive_requested and self.supersampling > 1
+
+    @property
+    def pixel_shadows(self) -> bool:
+        """The pinhole camera pass traces its own shadow rays at shadow-edge
+        pixels (`camera._pinhole_pass`), and the lightmap keeps what it needs."""
+        return (
+            self.pixel_shadows_requested
+            and self.pinhole_camera
+            and self.shadows
+            and self.light_count > 0
+        )
 
     @property
     def specular_split(self) -> bool:
@@ -127,7 +140,7 @@ class Structure:
                 self.shadows and lights > 0,
                 "render.shadows = false"
                 if not self.shadows
-                else ("no point or directional light" if lights == 0 else f"{lights} per texel"),
+                else ("no point or directional light" if lights == 0 else self._shadow_line()),
             ),
             (
                 "specular",
@@ -141,6 +154,14 @@ class Structure:
             self._fluorescence_pass(),
         ]
         return out
+
+    def _shadow_line(self) -> str:
+        line = f"{self.light_count} per texel"
+        if self.pixel_shadows:
+            return line + ", and per camera ray at shadow-edge pixels (render.pixel_shadows)"
+        if self.pixel_shadows_requested and not self.pinhole_camera:
+            return line + " (render.pixel_shadows: not with glass or cluster culling)"
+        return line
 
     def _specular_line(self) -> str:
         if not self.specular_split:
@@ -622,6 +643,7 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
         pinhole_camera=pinhole,
         sparse_camera=pinhole and r["width"] * r["height"] >= SPARSE_CAMERA_FROM,
         adaptive_requested=r["adaptive_supersampling"],
+        pixel_shadows_requested=r["pixel_shadows"],
     )
     params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), params)
     data = {k: jnp.asarray(v) for k, v in data.items()}

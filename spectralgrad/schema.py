@@ -207,6 +207,12 @@ RENDER = {
         high=8192,
     ),
     "shadows": Field("bool", True, "trace shadow rays for point and directional lights"),
+    "pixel_shadows": Field(
+        "bool",
+        True,
+        "the camera traces its own shadow rays at pixels whose texels disagree about a light's"
+        " visibility (shadow edges exact to the pixel). Without glass or cluster culling",
+    ),
     "precision": Field(
         "choice",
         "float32",

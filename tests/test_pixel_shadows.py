@@ -1,0 +1,197 @@
+"""render.pixel_shadows: shadow edges exact to the pixel at a coarse lightmap.
+
+A cube above a floor under a point light, at 1 texel per unit: each floor
+pixel's lit or shadowed state is checked against a slab test from that
+pixel's own hit point (numpy, from the pinhole model written here), where
+the texels' bilinear visibility (pixel_shadows = false) gets hundreds of
+pixels wrong; away from shadow edges the image is bit for bit the one
+without the rule; gradients match float64 central differences.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import spectralgrad as sg
+from spectralgrad import scene as scene_mod
+
+from .helpers import central_difference, plane_scene
+
+LIGHT = np.array([-2.5, 6.0, -2.0])
+BOX_LO, BOX_HI = np.array([0.25, 1.25, -0.25]), np.array([1.75, 2.75, 1.25])
+EYE = np.array([0.0, 8.0, 0.0])
+SIZE = 64
+
+
+def _config(**over):
+    cfg = plane_scene(
+        **{"render.width": SIZE, "render.height": SIZE, "render.texel_density": 1.0, **over}
+    )
+    cfg["lights"]["lamp"]["position"] = LIGHT.tolist()
+    cfg["objects"]["box"] = {
+        "type": "cube",
+        "position": [1.0, 2.0, 0.5],
+        "scale": 1.5,
+        "material": "grey",
+    }
+    return cfg
+
+
+@functools.cache
+def _images(sparse: bool):
+    """The scene with the rule; without sparse loops, also without it
+    (`off`) and with no shadows (`free`)."""
+    out = {}
+    saved = scene_mod.SPARSE_CAMERA_FROM
+    try:
+        if sparse:  # the sparse loops, as for images of SPARSE_CAMERA_FROM pixels
+            scene_mod.SPARSE_CAMERA_FROM = 1
+            runs = (("on", {"render.supersampling": 2}),)
+        else:
+            runs = (
+                ("on", {}),
+                ("off", {"render.pixel_shadows": False}),
+                ("free", {"render.shadows": False}),
+            )
+        for name, extra in runs:
+            scene = sg.load_scene(_config(**extra))
+            assert scene.structure.sparse_camera == sparse
+            out[name] = np.asarray(sg.render(scene))
+    finally:
+        scene_mod.SPARSE_CAMERA_FROM = saved
+    return out
+
+
+def _slab(p, q, lo, hi):
+    """Does the segment p -> q pass through the axis-aligned box [lo, hi]?"""
+    d = q - p
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1, t2 = (lo - p) / d, (hi - p) / d
+    tmin = np.nanmax(np.minimum(t1, t2), axis=-1)
+    tmax = np.nanmin(np.maximum(t1, t2), axis=-1)
+    return (tmax >= np.maximum(tmin, 0)) & (tmin <= 1)
+
+
+def _floor_pixels(size=SIZE, fov=60.0):
+    """Each pixel centre's ray: its floor point, whether the box hides the floor
+    there, and whether that is ambiguous (the ray grazes the box)."""
+    forward = np.array([0.0, -1.0, 0.0])
+    right = np.cross(forward, [0.0, 0.0, -1.0])
+    up = np.cross(right, forward)
+    half = np.tan(np.radians(fov) / 2)
+    c = (np.arange(size) + 0.5) / size
+    x, y = np.meshgrid((2 * c - 1) * half, (1 - 2 * c) * half)
+    d = forward + x[..., None] * right + y[..., None] * up
+    floor = EYE + d * (EYE[1] / -d[..., 1])[..., None]
+    eye = np.broadcast_to(EYE, floor.shape)
+    hidden = _slab(eye, floor, BOX_LO, BOX_HI)
+    m = 0.02
+    graze = _slab(eye, floor, BOX_LO - m, BOX_HI + m) != _slab(eye, floor, BOX_LO + m, BOX_HI - m)
+    return floor, hidden, graze
+
+
+def _shadowed(points, margin=0.0):
+    light = np.broadcast_to(LIGHT, points.shape)
+    if margin == 0:
+        return _slab(points, light, BOX_LO, BOX_HI)
+    a = _slab(points, light, BOX_LO - margin, BOX_HI + margin)
+    return a, a != _slab(points, light, BOX_LO + margin, BOX_HI - margin)
+
+
+def _state(image):
+    """Per pixel, the luminance over the unshadowed one (1 lit, 0 shadowed).
+
+    The unshadowed image is the single-ray one: where the adaptive camera
+    pass shoots one ray per pixel, through its centre, it is the same."""
+    free = _images(False)["free"].sum(-1)
+    return image.sum(-1) / np.where(free > 0, free, 1)
+
+
+@pytest.mark.parametrize("sparse", [False, True])
+def test_each_pixel_is_lit_as_a_slab_test_from_its_own_hit_point(sparse):
+    floor, hidden, graze = _floor_pixels()
+    shadowed, ambiguous = _shadowed(floor, margin=1e-6)
+    check = ~hidden & ~graze & ~ambiguous
+    if sparse:  # supersampled pixels average four rays: only single-ray pixels
+        near_box = np.zeros_like(hidden)
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                near_box |= np.roll(hidden | graze, (dy, dx), axis=(0, 1))
+        check &= ~near_box
+    expected = np.where(shadowed, 0.0, 1.0)
+    images = _images(sparse)
+    assert shadowed[check].sum() > 200 and (~shadowed[check]).sum() > 200
+    np.testing.assert_allclose(_state(images["on"])[check], expected[check], rtol=0, atol=1e-9)
+    if not sparse:
+        # The texels' bilinear visibility: a band of partly shadowed pixels
+        # along the edges, staircased at the texel pitch.
+        wrong = np.abs(_state(images["off"])[check] - expected[check]) > 0.05
+        assert wrong.sum() > 200, wrong.sum()
+
+
+def test_image_is_bit_identical_away_from_shadow_edges():
+    images = _images(False)
+    floor, hidden, graze = _floor_pixels()
+    # Pixels within 2.5 texels (units) of a change of the true shadow state
+    # on the floor: sampled on a ring of points around each pixel's hit point.
+    base = _shadowed(floor)
+    near = np.zeros_like(base)
+    for r in (0.5, 1.0, 1.5, 2.0, 2.5):
+        for a in np.linspace(0, 2 * np.pi, 16, endpoint=False):
+            near |= _shadowed(floor + r * np.array([np.cos(a), 0.0, np.sin(a)])) != base
+    far = ~near & ~hidden & ~graze
+    assert far.sum() > 1000 and near.sum() > 300
+    np.testing.assert_array_equal(images["on"][far], images["off"][far])
+    # And the rule changed the pixels at the edges.
+    assert np.any(images["on"][near] != images["off"][near])
+
+
+def test_pixel_shadows_false_is_the_texel_rule_and_info_says_which():
+    on = sg.load_scene(_config()).structure
+    off = sg.load_scene(_config(**{"render.pixel_shadows": False})).structure
+    assert on.pixel_shadows and not off.pixel_shadows
+    line = dict((name, why) for name, _, why in on.passes())["shadow rays"]
+    assert "shadow-edge pixels" in line
+    line = dict((name, why) for name, _, why in off.passes())["shadow rays"]
+    assert "shadow-edge" not in line
+
+
+PATHS = (
+    "lights.lamp.intensity",
+    "lights.lamp.position",
+    "materials.grey.diffuse.value",
+    "materials.grey.specular.value",
+)
+
+
+def test_gradients_match_central_differences():
+    """Materials, light intensity and light position, over the pixels away from
+    the shadow's edges and the box's silhouette (by 0.05 units): the band of
+    shadow-edge pixels, which trace their own shadow rays, is in."""
+    cfg = _config(**{"render.width": 24, "render.height": 24, "wavelengths.bins": 6})
+    cfg["materials"]["grey"] = {"diffuse": 0.5, "specular": 0.3, "shininess": 6.0}
+    scene = sg.load_scene(cfg)
+    render = jax.jit(functools.partial(sg.render_image, scene.structure, scene.data))
+    size = scene.structure.width
+    floor, hidden, graze = _floor_pixels(size)
+    _, ambiguous = _shadowed(floor, margin=0.05)
+    weights = (~hidden & ~graze & ~ambiguous) * np.linspace(0.5, 1.5, size * size).reshape(
+        size, size
+    )
+    weights = jnp.asarray(weights)
+
+    def loss(params):
+        return jnp.sum(render(params).sum(-1) * weights)
+
+    grads = jax.grad(loss)(scene.params)
+    for path, h in zip(PATHS, (1e-4, 1e-5, 1e-5, 1e-5)):
+        x0 = np.asarray(sg.get_by_path(scene.params, path), np.float64)
+        fd = central_difference(lambda v, p=path: loss(sg.replace(scene.params, p, v)), x0, h)
+        got = np.asarray(sg.get_by_path(grads, path))
+        assert np.abs(fd).max() > 0, path
+        np.testing.assert_allclose(got, fd, rtol=2e-6, atol=1e-9 * np.abs(fd).max(), err_msg=path)
