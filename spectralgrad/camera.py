@@ -639,7 +639,9 @@ def _pinhole_shader(structure, data, params, world, lightmap, folded, cull: int,
     flags (None without `structure.pixel_shadows`).
 
     **Pixel shadows.** With `structure.pixel_shadows`, a ray is flagged where
-    one of its four texel taps is `Lightmap.near_edge`. With `trace`, a run
+    its bilinear cell is `Lightmap.near_edge` (one gather, at its first
+    corner: four, one per corner, cost the room's camera pass about 5 ms of
+    CPU). With `trace`, a run
     with a flagged ray traces one shadow ray per light from each ray's own
     hit point (under a `lax.cond`, `_own_shadows`), and a flagged ray's
     colour takes that visibility in place of the texels' for each light's
@@ -746,7 +748,7 @@ def _pinhole_shader(structure, data, params, world, lightmap, folded, cull: int,
         edge_row = 3 + 2 * n_lights
 
     def edge_flag(hit, corners):
-        return hit.valid & (sum(table[edge_row][i] for i, _ in corners) > 0)
+        return hit.valid & (table[edge_row][corners[0][0]] > 0)
 
     def own_shadows(args):
         hit, corners, x, y, flag, rgb = args
@@ -829,6 +831,11 @@ def _own_shadows(structure, params, world, table, per_tri, hit, corners, d, flag
     dirs, dist, _ = light_directions(structure, params, point)
     gn = world.normal[idx]
     side = jnp.sign(jnp.einsum("rc,rlc->rl", gn, dirs))
+    flat, size = table.reshape(-1), table.shape[1]
+
+    def tap(row, i):  # one gather from the flat table: no copy of the row
+        return flat[row * size + i]
+
     vis, lit = [], []
     for li in range(n_lights):
         blocked = raycast.occluded(
@@ -841,8 +848,9 @@ def _own_shadows(structure, params, world, table, per_tri, hit, corners, d, flag
         )
         own = jnp.where(blocked, 0.0, 1.0).astype(rgb[0].dtype)
         free, shown = 3 + n_lights + li, 3 + li
-        unshadowed = sum(w * table[free][i] for i, w in corners)
-        texels = sum(w * table[free][i] * table[shown][i] for i, w in corners)
+        taps = [(w, tap(free, i), tap(shown, i)) for i, w in corners]
+        unshadowed = sum(w * f for w, f, _ in taps)
+        texels = sum(w * f * v for w, f, v in taps)
         vis.append(own)
         lit.append(own * unshadowed - texels)
     colour = [c[idx] for c in per_tri["diffuse"]]

@@ -36,8 +36,9 @@ class Lightmap(NamedTuple):
     - `unshadowed`: optional (X, L) each light's diffuse factor without its
       shadow, `max(0, N.L) * falloff`; kept with `render.pixel_shadows`.
     - `near_edge`: optional (X,) 1 where a light's visibility differs between
-      the texel and one of its 8 neighbours in its triangle's grid, else 0;
-      kept with `render.pixel_shadows`.
+      two texels of the 4 x 4 block around the bilinear cell whose first
+      corner is this texel, else 0 (`near_edge`); kept with
+      `render.pixel_shadows`.
     """
 
     xyz: jax.Array
@@ -183,15 +184,16 @@ def compute_lightmap(structure, data, params, world: World, folded) -> Lightmap:
 
 
 def near_edge(data, visibility):
-    """(X,) 1 where some light's visibility differs between a texel and one of
-    its 8 neighbours in its triangle's grid (no gradient), else 0.
+    """(X,) per bilinear cell, named by its first corner texel `(i, j)`: 1 where
+    some light's visibility differs between two neighbouring texels of the
+    4 x 4 block `i - 1 .. i + 2`, `j - 1 .. j + 2` of its triangle's grid (no
+    gradient), else 0.
 
-    What the camera pass's `render.pixel_shadows` rule reads at a ray's four
-    texel taps: a flag at any of them says that some texel of the 4 x 4 block
-    around the ray's bilinear cell disagrees, so a shadow edge may cross the
-    cell, including the corner of a shadow that covers none of the cell's own
-    four texels (one that stays between the texels of a 4 x 4 block, narrower
-    than a texel in both directions, can still be missed).
+    What the camera pass's `render.pixel_shadows` rule reads, one tap at a
+    ray's first texel corner: a shadow edge may cross the ray's cell, even as
+    the corner of a shadow that covers none of the cell's own four texels (a
+    shadow that stays between the texels of the block, narrower than a texel
+    in both directions, can still be missed).
     """
     vis = jax.lax.stop_gradient(visibility)
     tri = data["texel_tri"]
@@ -207,4 +209,11 @@ def near_edge(data, visibility):
             ok = (i + di >= 0) & (i + di < rs) & (j + dj >= 0) & (j + dj < rt)
             other = vis[jnp.where(ok, k + dj * rs + di, k)]
             flag = flag | (ok & jnp.any(other != vis, axis=-1))
-    return flag.astype(visibility.dtype)
+    # Over the cell's corners (i, j) .. (i + 1, j + 1), clamped into the grid.
+    cell = flag
+    for di, dj in ((1, 0), (0, 1), (1, 1)):
+        cell = (
+            cell
+            | flag[k + jnp.minimum(j + dj, rt - 1) * rs - j * rs + jnp.minimum(i + di, rs - 1) - i]
+        )
+    return cell.astype(visibility.dtype)

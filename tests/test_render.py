@@ -432,7 +432,12 @@ def test_the_pinhole_camera_pass_equals_the_general_ray_caster(tmp_path, monkeyp
 
     cfg = _ball_config(
         tmp_path,
-        **{"render.width": 24, "render.height": 18, "render.adaptive_supersampling": False},
+        **{
+            "render.width": 24,
+            "render.height": 18,
+            "render.adaptive_supersampling": False,
+            "render.pixel_shadows": False,  # the general path has texel shadows only
+        },
     )
     scene = sg.load_scene(cfg)
     st, data = scene.structure, scene.data
