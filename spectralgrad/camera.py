@@ -445,8 +445,9 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded):
         col, row = tiles.col_row(ray)
         return (col.astype(dtype) + 0.5) / grid, (row.astype(dtype) + 0.5) / grid
 
-    # With the sparse loop, shadow-edge rays are shaded again in a loop of
-    # their own (below); otherwise a tile with one traces them in place.
+    # With the sparse loop, shadow-edge rays are shaded again (below: with the
+    # supersampled pixels, or in a loop of their own); otherwise a tile with
+    # one traces them in place.
     sparse = structure.sparse_camera
     rgb, (hit, flag) = _run_blocks(shader(tiles.per, not sparse), tiles, structure.chunk, xy)
     per, n = tiles.per, tiles.n
@@ -471,6 +472,13 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded):
         at = tiles.ray_at(col, row)
         at = jnp.where(inside, z_of[at // per] * per + at % per, n)
         edge = changes.reshape(-1).at[at].set(True, mode="drop")
+        if structure.pixel_shadows:
+            # Shadow-edge pixels are supersampled too, each sub-pixel ray with
+            # its own shadow rays: the edge is antialiased like a silhouette,
+            # in the same loop. (A loop of their own at one ray each measured
+            # about 5 ms of CPU less on the room, 61 against 66 ms, with
+            # 1-pixel steps along the edges.)
+            edge = edge | flag.reshape(-1, per)[z].reshape(-1)
         sub = jnp.arange(ss * ss, dtype=jnp.int32)
         sub_x = ((sub % ss).astype(dtype) + 0.5) / ss  # offsets from the pixel's corner
         sub_y = ((sub // ss).astype(dtype) + 0.5) / ss
@@ -482,7 +490,7 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded):
         values, where = _sparse(shader(_CULL_RAYS), edge, subpixels, ss * ss, dtype)
         where = jnp.where(where < n, ray_of(jnp.minimum(where, n - 1)), n)
         rgb = rgb.at[where].set(values, mode="drop")
-    if sparse and structure.pixel_shadows:
+    if sparse and structure.pixel_shadows and not adaptive:
         # Shadow-edge rays the supersampling loop did not shade: their own
         # shadow rays, one loop iteration per block of them.
         own = flag.reshape(-1, per)[z].reshape(-1)

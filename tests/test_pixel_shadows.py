@@ -77,14 +77,15 @@ def _slab(p, q, lo, hi):
     return (tmax >= np.maximum(tmin, 0)) & (tmin <= 1)
 
 
-def _floor_pixels(size=SIZE, fov=60.0):
-    """Each pixel centre's ray: its floor point, whether the box hides the floor
-    there, and whether that is ambiguous (the ray grazes the box)."""
+def _floor_pixels(size=SIZE, fov=60.0, ss=1):
+    """Each ray's floor point on an `ss x ss` sub-pixel grid ((size ss, size
+    ss, 3)), whether the box hides the floor there, and whether that is
+    ambiguous (the ray grazes the box)."""
     forward = np.array([0.0, -1.0, 0.0])
     right = np.cross(forward, [0.0, 0.0, -1.0])
     up = np.cross(right, forward)
     half = np.tan(np.radians(fov) / 2)
-    c = (np.arange(size) + 0.5) / size
+    c = (np.arange(size * ss) + 0.5) / (size * ss)
     x, y = np.meshgrid((2 * c - 1) * half, (1 - 2 * c) * half)
     d = forward + x[..., None] * right + y[..., None] * up
     floor = EYE + d * (EYE[1] / -d[..., 1])[..., None]
@@ -112,21 +113,33 @@ def _state(image):
     return image.sum(-1) / np.where(free > 0, free, 1)
 
 
+def _subpixel_mean(a, ss):
+    return a.reshape(SIZE, ss, SIZE, ss).mean(axis=(1, 3))
+
+
 @pytest.mark.parametrize("sparse", [False, True])
 def test_each_pixel_is_lit_as_a_slab_test_from_its_own_hit_point(sparse):
-    floor, hidden, graze = _floor_pixels()
+    """Single rays per pixel; with the sparse loops (adaptive supersampling
+    at 2 x 2), shadow-edge pixels take the mean of their 4 sub-pixel rays'
+    slab tests, and the others their centre ray's, which is the same."""
+    ss = 2 if sparse else 1
+    floor, hidden, graze = _floor_pixels(ss=ss)
     shadowed, ambiguous = _shadowed(floor, margin=1e-6)
-    check = ~hidden & ~graze & ~ambiguous
-    if sparse:  # supersampled pixels average four rays: only single-ray pixels
-        near_box = np.zeros_like(hidden)
+    expected = _subpixel_mean(np.where(shadowed, 0.0, 1.0), ss)
+    check = _subpixel_mean(hidden | graze | ambiguous, ss) == 0
+    if sparse:  # pixels at the box's silhouette are supersampled for it
+        near_box = np.zeros_like(check)
         for dy in (-1, 0, 1):
             for dx in (-1, 0, 1):
-                near_box |= np.roll(hidden | graze, (dy, dx), axis=(0, 1))
+                near_box |= np.roll(~check, (dy, dx), axis=(0, 1))
         check &= ~near_box
-    expected = np.where(shadowed, 0.0, 1.0)
+        assert np.sum(check & (expected > 0) & (expected < 1)) > 20  # edges inside pixels
     images = _images(sparse)
-    assert shadowed[check].sum() > 200 and (~shadowed[check]).sum() > 200
-    np.testing.assert_allclose(_state(images["on"])[check], expected[check], rtol=0, atol=1e-9)
+    assert np.sum(check & (expected == 0)) > 200 and np.sum(check & (expected == 1)) > 200
+    # A supersampled pixel's 4 rays see slightly other cosines and distances
+    # than its centre ray (the unshadowed reference): 1e-2 against steps of 1/4.
+    atol = 1e-2 if sparse else 1e-9
+    np.testing.assert_allclose(_state(images["on"])[check], expected[check], rtol=0, atol=atol)
     if not sparse:
         # The texels' bilinear visibility: a band of partly shadowed pixels
         # along the edges, staircased at the texel pitch.
