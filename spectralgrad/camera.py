@@ -648,14 +648,14 @@ def _pinhole_shader(structure, data, params, world, lightmap, folded, cull: int,
 
     **Pixel shadows.** With `structure.pixel_shadows`, a ray is flagged where
     its bilinear cell is `Lightmap.near_edge` (one gather, at its first
-    corner: four, one per corner, cost the room's camera pass about 5 ms of
-    CPU). With `trace`, a run
-    with a flagged ray traces one shadow ray per light from each ray's own
-    hit point (under a `lax.cond`, `_own_shadows`), and a flagged ray's
-    colour takes that visibility in place of the texels' for each light's
-    diffuse and specular terms; without `trace` the flags are only returned
-    (the pass shades those rays again in a loop of their own). Flags depend
-    on the texels' visibility, that is on geometry and light positions only.
+    corner; a tap per corner measured about 2 ms more CPU time on the room,
+    alternated under load). With `trace`, a run with a flagged ray traces one
+    shadow ray per light from each ray's own hit point (under a `lax.cond`,
+    `_own_shadows`), and a flagged ray's colour takes that visibility in place
+    of the texels' for each light's diffuse and specular terms; without
+    `trace` the flags are only returned (`_pinhole_pass` shades those rays
+    again, supersampled or in a loop of their own). Flags depend on the
+    texels' visibility, that is on geometry and light positions only.
 
     The block goes in runs of `cull` consecutive rays (about: a divisor of
     `size`), one loop iteration each, small enough that a run's arrays stay in
