@@ -34,15 +34,24 @@ class Lightmap(NamedTuple):
     - `visibility`: (X, L) the fraction of each light that reaches the texel.
     - `planar`: optional (3 + L, X) copy of both, channel-major, the colour in
       linear sRGB (see `table`).
+    - `unshadowed`: optional (X, L) each light's diffuse factor without its
+      shadow, `max(0, N.L) * falloff`; kept with `render.pixel_shadows`.
+    - `near_edge`: optional (X,) 1 where a light's visibility differs between
+      two texels of the 4 x 4 block around the bilinear cell whose first
+      corner is this texel, else 0 (`near_edge`); kept with
+      `render.pixel_shadows`.
     """
 
     xyz: jax.Array
     visibility: jax.Array
     planar: jax.Array | None = None
+    unshadowed: jax.Array | None = None
+    near_edge: jax.Array | None = None
 
     def table(self, xyz_to_rgb) -> jax.Array:
-        """(3 + L, X): each texel's colour in linear sRGB (`xyz_to_rgb @ xyz`)
-        and its `visibility`, one row per channel.
+        """(C + L, X): each texel's colour in the output channels (`xyz_to_rgb @
+        xyz`: linear sRGB, a camera's raw RGB, or one per bin) and its
+        `visibility`, one row per channel.
 
         What the pinhole camera pass reads: a channel's texels are contiguous,
         so its gathers and the arithmetic on them vectorise, and a pixel's
@@ -54,7 +63,10 @@ class Lightmap(NamedTuple):
         if self.planar is not None:
             return self.planar
         rgb = jnp.asarray(xyz_to_rgb, self.xyz.dtype) @ self.xyz.T
-        return jnp.concatenate([rgb, self.visibility.T], axis=0)
+        rows = [rgb, self.visibility.T]
+        if self.unshadowed is not None:  # (C + 2L + 1, X): then `unshadowed`, `near_edge`
+            rows += [self.unshadowed.T, self.near_edge[None]]
+        return jnp.concatenate(rows, axis=0)
 
 
 def _safe_norm(v):
@@ -173,4 +185,46 @@ def compute_lightmap(structure, data, params, world: World, folded) -> Lightmap:
     xyz, vis = raycast.chunked_map(
         jax.checkpoint(chunk), (idx, points, normals, material), structure.chunk
     )
-    return Lightmap(xyz, vis)
+    if not structure.pixel_shadows:
+        return Lightmap(xyz, vis)
+    dirs, _, fall = light_directions(structure, params, points)
+    unshadowed = jnp.maximum(jnp.einsum("rc,rlc->rl", normals, dirs), 0) * fall
+    return Lightmap(xyz, vis, unshadowed=unshadowed, near_edge=near_edge(data, vis))
+
+
+def near_edge(data, visibility):
+    """(X,) per bilinear cell, named by its first corner texel `(i, j)`: 1 where
+    some light's visibility differs between two neighbouring texels of the
+    4 x 4 block `i - 1 .. i + 2`, `j - 1 .. j + 2` of its triangle's grid (no
+    gradient), else 0.
+
+    What the camera pass's `render.pixel_shadows` rule reads, one tap at a
+    ray's first texel corner: a shadow edge may cross the ray's cell, even as
+    the corner of a shadow that covers none of the cell's own four texels (a
+    shadow that stays between the texels of the block, narrower than a texel
+    in both directions, can still be missed).
+    """
+    vis = jax.lax.stop_gradient(visibility)
+    tri = data["texel_tri"]
+    rs, rt = data["res_s"][tri], data["res_t"][tri]
+    k = jnp.arange(tri.shape[0], dtype=jnp.int32)
+    # A back-side texel's grid starts at its own base (two-sided surfaces).
+    base = data["texel_base"] if "texel_base" in data else data["offset"][tri]
+    q = k - base
+    i, j = q % rs, q // rs
+    flag = jnp.zeros(tri.shape, bool)
+    for dj in (-1, 0, 1):
+        for di in (-1, 0, 1):
+            if (di, dj) == (0, 0):
+                continue
+            ok = (i + di >= 0) & (i + di < rs) & (j + dj >= 0) & (j + dj < rt)
+            other = vis[jnp.where(ok, k + dj * rs + di, k)]
+            flag = flag | (ok & jnp.any(other != vis, axis=-1))
+    # Over the cell's corners (i, j) .. (i + 1, j + 1), clamped into the grid.
+    cell = flag
+    for di, dj in ((1, 0), (0, 1), (1, 1)):
+        cell = (
+            cell
+            | flag[k + jnp.minimum(j + dj, rt - 1) * rs - j * rs + jnp.minimum(i + di, rs - 1) - i]
+        )
+    return cell.astype(visibility.dtype)

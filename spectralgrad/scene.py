@@ -94,6 +94,8 @@ class Structure:
     # Per object, objects.NAME.two_sided: its triangles have a second set of
     # texels for their back side (`two_sided_layout`).
     object_two_sided: tuple[bool, ...] = ()
+    # render.pixel_shadows (see `pixel_shadows`).
+    pixel_shadows_requested: bool = False
 
     @property
     def light_count(self) -> int:
@@ -103,6 +105,17 @@ class Structure:
     def adaptive_supersampling(self) -> bool:
         """The camera supersamples only pixels at geometric edges."""
         return self.sparse_camera and self.adaptive_requested and self.supersampling > 1
+
+    @property
+    def pixel_shadows(self) -> bool:
+        """The pinhole camera pass traces its own shadow rays at shadow-edge
+        pixels (`camera._pinhole_pass`), and the lightmap keeps what it needs."""
+        return (
+            self.pixel_shadows_requested
+            and self.pinhole_camera
+            and self.shadows
+            and self.light_count > 0
+        )
 
     @property
     def specular_split(self) -> bool:
@@ -144,7 +157,7 @@ class Structure:
                 self.shadows and lights > 0,
                 "render.shadows = false"
                 if not self.shadows
-                else ("no point or directional light" if lights == 0 else f"{lights} per texel"),
+                else ("no point or directional light" if lights == 0 else self._shadow_line()),
             ),
             (
                 "specular",
@@ -158,6 +171,14 @@ class Structure:
             self._fluorescence_pass(),
         ]
         return out
+
+    def _shadow_line(self) -> str:
+        line = f"{self.light_count} per texel"
+        if self.pixel_shadows:
+            return line + ", and per camera ray at shadow-edge pixels (render.pixel_shadows)"
+        if self.pixel_shadows_requested and not self.pinhole_camera:
+            return line + " (render.pixel_shadows: not with glass or cluster culling)"
+        return line
 
     def _specular_line(self) -> str:
         if not self.specular_split:
@@ -712,6 +733,7 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
         direct_light=r["direct_light"],
         fine_grid=fine,
         object_two_sided=tuple(two_sided),
+        pixel_shadows_requested=r["pixel_shadows"],
     )
     _check_range(params, dtype)
     params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), params)
