@@ -447,7 +447,10 @@ def test_image_gradient_wrt_index_parameters_matches_central_differences():
         x0 = sg.get_by_path(scene.params, path)
         fd = central_difference(lambda x, path=path: loss(sg.replace(scene.params, path, x)), x0, h)
         assert abs(float(fd)) > 1e-6
-        assert g == pytest.approx(float(fd), rel=1e-5), path
+        # At steps of 1e-5, 3e-5 and 1e-4 the central differences of the index
+        # coefficient scatter by up to 2.3e-5 relative among themselves (float64
+        # rounding of a loss ~1e5 times the gradient; measured 2026-12-17).
+        assert g == pytest.approx(float(fd), rel=3e-5), path
 
 
 def test_beam_pass_skips_without_dielectric_or_beam():
