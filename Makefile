@@ -20,11 +20,16 @@ demo: $(STAMP)
 	$(BIN)/spectralgrad render configs/fluorescence.toml -o out/fluorescence.png
 	$(BIN)/spectralgrad render configs/uv_paper.toml -o out/uv_paper.png
 
+# The tests are independent (each writes under its own tmp_path), so they run in
+# one worker per core (pytest-xdist); `make test PYTEST_WORKERS=0` runs them in
+# this process alone.
+PYTEST_WORKERS ?= auto
+
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(PYTEST_WORKERS)
 
 test-all: $(STAMP)
-	$(BIN)/python -m pytest -m ""
+	$(BIN)/python -m pytest -n $(PYTEST_WORKERS) -m ""
 
 lint: $(STAMP)
 	$(BIN)/ruff check spectralgrad tests experiments

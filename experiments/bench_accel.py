@@ -27,7 +27,14 @@ import trimesh
 def scene_config(mesh: pathlib.Path, mode: str, width: int, height: int) -> dict:
     return {
         "wavelengths": {"bins": 16},
-        "render": {"width": width, "height": height, "texel_density": 4.0, "acceleration": mode},
+        "render": {
+            "width": width,
+            "height": height,
+            "texel_density": 4.0,
+            "acceleration": mode,
+            # a rule of the pinhole pass only: both ray queries under texel shadows
+            "pixel_shadows": False,
+        },
         "camera": {"position": [0.0, 1.0, 4.5], "look_at": [0.0, 0.0, 0.0], "fov": 60.0},
         "ambient": {"intensity": 0.05},
         "lights": {"lamp": {"position": [1.5, 3.5, 2.0], "intensity": 10.0}},

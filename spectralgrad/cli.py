@@ -281,5 +281,20 @@ def _silence_stdout() -> None:
         pass  # standard output is not a file descriptor (captured in-process)
 
 
+def entry() -> None:
+    """The console script: `main`, and an interrupted command ends at once.
+
+    After Ctrl-C, XLA's compiler threads may still be running; ending the
+    process here rather than through the interpreter's shutdown keeps them from
+    crashing it on the way out (seen as a segmentation fault instead of 130).
+    """
+    code = main()
+    if code == 130:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(130)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

@@ -135,7 +135,12 @@ def fine_samples(wavelengths, values, at, interpolator: type | None = None) -> n
         sd = colour.SpectralDistribution(v, wl)
         if interpolator is not None:
             sd.interpolator = interpolator
-        sd = sd.interpolate(colour.SpectralShape(lo, hi, 1))
+        with warnings.catch_warnings():
+            # Non-uniform samples: colour-science notes that it interpolates them
+            # with a cubic spline at their smallest interval, which is the rule
+            # this function documents.
+            warnings.filterwarnings("ignore", ".*spectral distribution is not uniform")
+            sd = sd.interpolate(colour.SpectralShape(lo, hi, 1))
         inner = np.interp(at, sd.wavelengths, sd.values)
     else:
         inner = np.interp(at, wl, v)

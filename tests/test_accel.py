@@ -63,7 +63,16 @@ def test_scene_renders_and_differentiates_the_same_with_and_without_clusters(tmp
     trimesh.creation.icosphere(subdivisions=2, radius=1.0).export(tmp_path / "ball.ply")
     images, grads = [], []
     for mode in ("none", "clusters"):
-        cfg = plane_scene(**{"render.acceleration": mode, "render.width": 24, "render.height": 24})
+        # Pixel shadows are a rule of the pinhole pass, which cluster culling does
+        # not use: compare the two ray queries under texel shadows.
+        cfg = plane_scene(
+            **{
+                "render.acceleration": mode,
+                "render.width": 24,
+                "render.height": 24,
+                "render.pixel_shadows": False,
+            }
+        )
         cfg["objects"]["ball"] = {
             "type": "mesh",
             "file": str(tmp_path / "ball.ply"),

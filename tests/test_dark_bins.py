@@ -175,7 +175,7 @@ def test_a_beam_dark_everywhere_traces_nothing(tmp_path):
     csv.write_text("wavelength_nm,power\n800,1\n900,1\n")
     cfg = _beam_scene()
     cfg["beams"]["sun"]["spectrum"] = {"type": "csv", "file": str(csv)}
-    from spectralgrad.checks import DarkSourceWarning
+    from spectralgrad.diagnostics import DarkSourceWarning
 
     with pytest.warns(DarkSourceWarning, match="beams.sun: its spectrum is zero"):
         scene = sg.load_scene(cfg)

@@ -243,7 +243,7 @@ def test_messages_print_values_as_written_not_float32_noise(scene_file, capsys):
 def test_info_counts_sizes_and_glass(scene_file, capsys):
     code, out, err = main(capsys, "info", scene_file, "--width", "8", "--height", "6")
     assert code == 0, err
-    assert "image: 8x6," in out and "800 texels, 1 light\n" in out and "8x6, 1 ray/pixel" in out
+    assert "image: 8x6," in out and "1600 texels, 1 light\n" in out and "8x6, 1 ray/pixel" in out
     code, out, err = main(capsys, "info", REPO / "configs" / "prism.toml")
     assert code == 0, err
     assert "  prism: none (glass has no texture)\n" in out

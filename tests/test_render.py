@@ -30,7 +30,9 @@ def _y_of_constant(scene, value=1.0):
 
 
 def test_lambert_and_inverse_square_on_a_plane():
-    scene = sg.load_scene(plane_scene(**{"render.shadows": False}))
+    scene = sg.load_scene(
+        plane_scene(**{"render.shadows": False, "objects.floor.two_sided": False})
+    )
     y, points = _texel_luminance(scene)
     light = np.array([1.0, 3.0, -0.5])
     d = light - points
@@ -41,7 +43,7 @@ def test_lambert_and_inverse_square_on_a_plane():
 
 
 def test_directional_light_is_lambert_without_falloff():
-    cfg = plane_scene(**{"render.shadows": False})
+    cfg = plane_scene(**{"render.shadows": False, "objects.floor.two_sided": False})
     cfg["lights"] = {
         "sun": {
             "type": "directional",
@@ -557,9 +559,12 @@ def test_adaptive_supersampling_refines_exactly_the_edge_pixels(tmp_path, monkey
 
     monkeypatch.setattr(scene_mod, "SPARSE_CAMERA_FROM", 0)  # the sparse loop at this size too
     grey = {"diffuse": 0.5}  # no specular: specular only in the tiles that see the ball
-    adaptive = _edge_scene(tmp_path, **{"materials.grey": grey})
-    full = _edge_scene(tmp_path, **{"materials.grey": grey, "render.adaptive_supersampling": False})
-    one = _edge_scene(tmp_path, **{"materials.grey": grey, "render.supersampling": 1})
+    # Texel shadows: shadow-edge pixels are refined too under render.pixel_shadows
+    # (tests/test_pixel_shadows.py); here only geometric edges are.
+    texel = {"materials.grey": grey, "render.pixel_shadows": False}
+    adaptive = _edge_scene(tmp_path, **texel)
+    full = _edge_scene(tmp_path, **texel, **{"render.adaptive_supersampling": False})
+    one = _edge_scene(tmp_path, **texel, **{"render.supersampling": 1})
     assert adaptive.structure.adaptive_supersampling and not full.structure.adaptive_supersampling
     assert adaptive.structure.specular_split and one.structure.specular_split
     lm = render_mod._lightmap_jit(full.structure, full.data, full.params)
