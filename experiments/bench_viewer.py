@@ -71,10 +71,10 @@ def bench(config: str, moves: int, slider_moves: int, overrides=()) -> dict:
     try:
         url = f"http://127.0.0.1:{viewer.server.get_port()}"
         with browser.open_page(url, 800, 600, timeout_ms=120000) as page:
-            session = _wait(lambda: next(iter(viewer.sessions.values()), None))
-            _wait(lambda: session.last is not None and session.last.kind == "still")
+            tab = _wait(lambda: next(iter(viewer.tabs.values()), None))
+            _wait(lambda: tab.last is not None and tab.last.kind == "still")
             time.sleep(0.5)
-            cam = session.last.camera
+            cam = tab.last.camera
             centre = np.asarray(cam.look_at)
             eye = np.asarray(cam.position)
             from spectralgrad.viewer.camera import browser_camera
@@ -91,7 +91,7 @@ def bench(config: str, moves: int, slider_moves: int, overrides=()) -> dict:
             # Frame k reaches the page first of the frames sent after its send was
             # queued (one websocket, in order; each move waits for its frame).
             def arrival_of(k):
-                end = session.timings[k][1] - 0.002  # Date.now() has 1 ms steps
+                end = tab.timings[k][1] - 0.002  # Date.now() has 1 ms steps
 
                 def first():
                     later = [a for a in browser.arrivals(page) if a >= end]
@@ -101,7 +101,7 @@ def bench(config: str, moves: int, slider_moves: int, overrides=()) -> dict:
 
             def frame_after(posted, kind=None):
                 def find():
-                    for i, (start, _, k, _) in enumerate(session.timings):
+                    for i, (start, _, k, _) in enumerate(tab.timings):
                         if start >= posted and (kind is None or k == kind):
                             return i + 1  # +1: 0 is falsy
                     return None
@@ -111,14 +111,14 @@ def bench(config: str, moves: int, slider_moves: int, overrides=()) -> dict:
             moving, served = [], []
             for i in range(moves):
                 posted = time.time()
-                session.set_camera(pose(0.01 * (i + 1)))
+                tab.set_camera(pose(0.01 * (i + 1)))
                 k = frame_after(posted)
                 moving.append((arrival_of(k) - posted) * 1000)
-                start, end, _, _ = session.timings[k]
+                start, end, _, _ = tab.timings[k]
                 served.append((end - start) * 1000)
                 time.sleep(0.02)  # a drag's next move; shorter than STILL_AFTER
             k = frame_after(posted, "still")
-            still = (arrival_of(k) - session.timings[k][0]) * 1000
+            still = (arrival_of(k) - tab.timings[k][0]) * 1000
 
             relight = []
             if scene.structure.optics.any_dielectric and "glass" in scene.params["materials"]:
@@ -130,9 +130,9 @@ def bench(config: str, moves: int, slider_moves: int, overrides=()) -> dict:
                 step = 0.05 * base
             for i in range(slider_moves):
                 posted = time.time()
-                session.set_value(path, None, base + step * (i + 1))
+                tab.set_value(path, None, base + step * (i + 1))
                 k = frame_after(posted)
-                assert session.timings[k][3]  # relit
+                assert tab.timings[k][3]  # relit
                 relight.append((arrival_of(k) - posted) * 1000)
                 time.sleep(STILL_AFTER + 0.3)  # let the still frame go out too
             out.update(

@@ -32,9 +32,9 @@ def main(argv=None):
         url = f"http://127.0.0.1:{viewer.server.get_port()}"
         with browser.open_page(url, args.width, args.height, timeout_ms=120000) as page:
             deadline = time.time() + 300
-            while not viewer.sessions and time.time() < deadline:
+            while not viewer.tabs and time.time() < deadline:
                 time.sleep(0.1)
-            session = next(iter(viewer.sessions.values()))
+            tab = next(iter(viewer.tabs.values()))
             if args.folder:
                 page.get_by_text(args.folder, exact=True).click()
             # the notice about software WebGL (headless Chromium has no GPU)
@@ -42,10 +42,10 @@ def main(argv=None):
             for close in page.locator("button.mantine-Notification-closeButton").all():
                 close.click()
             while time.time() < deadline:
-                last = session.last
-                if last is not None and last.kind == "still" and session.sent[-1][1] == "still":
+                last = tab.last
+                if last is not None and last.kind == "still" and tab.sent[-1][1] == "still":
                     n, _ = browser.shown_images(page)
-                    if n >= session.camera_frames:
+                    if n >= tab.camera_frames:
                         break
                 time.sleep(0.1)
             time.sleep(1.0)

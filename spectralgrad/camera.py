@@ -380,7 +380,7 @@ _SPARSE_BLOCK_RAYS = 16384
 # consecutive rays. Runs of a few thousand rays keep a loop iteration's
 # arrays in cache: the room's nearest hits took 3.3 ms in tiles of 64 x 64
 # rays against 7.8 ms in 5 chunks of 61,440, and its camera pass 32.6 against 48.1 ms
-# (throwaway benchmarks alternating the two, fifth session).
+# (micro-benchmarks alternating the two, 2026-12-12, on the 2-core Xeon).
 _TILE = (64, 32)
 _CULL_RAYS = 1024
 

@@ -197,9 +197,9 @@ def prism_viewer():
 
 
 def _session(viewer, aspect=16 / 9):
-    from spectralgrad.viewer.server import Session, initial_camera
+    from spectralgrad.viewer.server import Tab, initial_camera
 
-    s = Session(viewer)
+    s = Tab(viewer)
     s.worker.state["camera"] = initial_camera(viewer.scene, aspect)
     return s
 

@@ -43,22 +43,22 @@ def live(tmp_path_factory):
     url = f"http://127.0.0.1:{viewer.server.get_port()}"
     try:
         with browser.open_page(url, 800, 500) as page:
-            session = _wait(lambda: next(iter(viewer.sessions.values()), None), what="a session")
-            yield viewer, session, page
+            tab = _wait(lambda: next(iter(viewer.tabs.values()), None), what="a tab's view")
+            yield viewer, tab, page
     finally:
         viewer.stop()
 
 
-def _still(session, after: float):
+def _still(tab, after: float):
     """The first still frame sent after `after` (perf_counter)."""
     return _wait(
         lambda: (
-            session.last
-            if session.last is not None
-            and session.last.kind == "still"
-            and session.sent
-            and session.sent[-1][0] > after
-            and session.sent[-1][1] == "still"
+            tab.last
+            if tab.last is not None
+            and tab.last.kind == "still"
+            and tab.sent
+            and tab.sent[-1][0] > after
+            and tab.sent[-1][1] == "still"
             else None
         ),
         what="a still frame",
@@ -87,19 +87,19 @@ def _slider(page, label):
 
 
 def test_first_frame_then_a_drag_renders_a_new_camera(live):
-    viewer, session, page = live
-    first = _still(session, 0.0)
+    viewer, tab, page = live
+    first = _still(tab, 0.0)
     assert first.image.shape == (40, 64, 3)  # 64 x 48 cropped to the page's 800 x 500
     _page_shows(page, first.image)
     before_cam, t0 = first.camera, time.perf_counter()
-    moving_before = sum(1 for _, kind, _ in session.sent if kind == "moving")
+    moving_before = sum(1 for _, kind, _ in tab.sent if kind == "moving")
     page.mouse.move(200, 250)
     page.mouse.down()
     page.mouse.move(280, 230, steps=8)
     page.mouse.up()
-    last = _still(session, t0)
+    last = _still(tab, t0)
     assert np.linalg.norm(np.subtract(last.camera.position, before_cam.position)) > 0.1
-    assert sum(1 for _, kind, _ in session.sent if kind == "moving") > moving_before
+    assert sum(1 for _, kind, _ in tab.sent if kind == "moving") > moving_before
     _page_shows(page, last.image)
 
 
@@ -107,23 +107,21 @@ def test_keyboard_on_the_index_coefficient_moves_the_rainbow(live):
     """End on the focused slider: the coefficient goes to the slider's top and the
     next frame's rainbow moved. (viser's keyboard camera controls take the arrow
     keys even on a slider, so the test uses End, which they leave alone.)"""
-    viewer, session, page = live
+    viewer, tab, page = live
     t0 = time.perf_counter()
     page.get_by_text("Reset to the config", exact=True).click()  # the view with the rainbow
-    _still(session, t0)
+    _still(tab, t0)
     page.get_by_text("materials.glass", exact=True).click()
     slider = _slider(page, "index_coefficient")
     assert float(slider.get_attribute("aria-valuenow")) == pytest.approx(0.5)
     top = float(slider.get_attribute("aria-valuemax"))
-    relights, t0 = session.relights, time.perf_counter()
+    relights, t0 = tab.relights, time.perf_counter()
     slider.focus()
     page.keyboard.press("End")
     after = _wait(
         lambda: (
-            session.last
-            if session.relights > relights
-            and session.last.kind == "still"
-            and session.sent[-1][0] > t0
+            tab.last
+            if tab.relights > relights and tab.last.kind == "still" and tab.sent[-1][0] > t0
             else None
         ),
         what="the relit still frame",
@@ -143,40 +141,40 @@ def test_keyboard_on_the_index_coefficient_moves_the_rainbow(live):
 def test_the_saved_config_reproduces_the_last_frame(live, tmp_path):
     from spectralgrad import cli
 
-    viewer, session, page = live
-    n = len(session.saved)
+    viewer, tab, page = live
+    n = len(tab.saved)
     page.get_by_text("Save image and config", exact=True).click()
-    _wait(lambda: len(session.saved) >= n + 2, what="the saved files")
-    png, toml = session.saved[-2:]
+    _wait(lambda: len(tab.saved) >= n + 2, what="the saved files")
+    png, toml = tab.saved[-2:]
     out = tmp_path / "again.npy"
     assert cli.main(["render", str(toml), "-o", str(out), "--quiet"]) == 0
-    again, c = np.load(out), session.last.crop
+    again, c = np.load(out), tab.last.crop
     np.testing.assert_array_equal(
-        again[c.y0 : c.y0 + c.height, c.x0 : c.x0 + c.width], session.last.linear
+        again[c.y0 : c.y0 + c.height, c.x0 : c.x0 + c.width], tab.last.linear
     )
 
 
 def test_a_second_tab_gets_its_own_camera_and_worker(live):
-    viewer, session, page = live
+    viewer, tab, page = live
     url = page.url
     other = page.context.new_page()
     try:
         other.goto(url)
         second = _wait(
-            lambda: next((s for s in viewer.sessions.values() if s is not session), None),
-            what="a second session",
+            lambda: next((s for s in viewer.tabs.values() if s is not tab), None),
+            what="a second tab",
         )
         first2 = _still(second, 0.0).camera
-        assert second.worker is not session.worker and second.slot is not session.slot
-        before, t0 = session.last.camera, time.perf_counter()
+        assert second.worker is not tab.worker and second.slot is not tab.slot
+        before, t0 = tab.last.camera, time.perf_counter()
         other.mouse.move(300, 250)
         other.mouse.down()
         other.mouse.move(200, 260, steps=6)
         other.mouse.up()
         moved = _still(second, t0)
         assert moved.camera.position != first2.position
-        assert session.last.camera == before  # the first tab's camera did not follow
+        assert tab.last.camera == before  # the first tab's camera did not follow
     finally:
         other.close()
-    _wait(lambda: len(viewer.sessions) == 1 or None, 20, "the tab's session to end")
-    assert session.worker.is_alive()
+    _wait(lambda: len(viewer.tabs) == 1 or None, 20, "the tab to close")
+    assert tab.worker.is_alive()

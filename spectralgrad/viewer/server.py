@@ -1,4 +1,4 @@
-"""The viewer's server: viser, one session (panel, camera, worker) per browser tab.
+"""The viewer's server: viser, one `Tab` (panel, camera, worker) per browser tab.
 
 Threads: viser's callbacks only read the browser's state and post it into the
 tab's `LatestSlot`; the tab's `Worker` thread is the only one that calls JAX for
@@ -67,7 +67,7 @@ def initial_camera(scene: Scene, aspect: float) -> vcam.BrowserCamera:
 
 
 class Frame:
-    """The last frame a session sent: what `save` writes and tests compare."""
+    """The last frame a tab sent: what `save` writes and tests compare."""
 
     def __init__(self, image, linear, params, crop, kind, camera):
         self.image = image  # (h, w, 3) uint8, what the browser got
@@ -78,7 +78,7 @@ class Frame:
         self.camera = camera  # the BrowserCamera it was rendered for
 
 
-class Session:
+class Tab:
     """One browser tab: its parameters, lit textures, panel and worker."""
 
     def __init__(self, viewer: Viewer, client=None):
@@ -256,7 +256,7 @@ class Viewer:
         self.curves = _curves(scene, scene.params)
         self.first_camera = initial_camera(scene, s.width / s.height)
         self.up = tuple(float(x) for x in np.asarray(scene.params["camera"]["up"]))
-        self.sessions: dict[int, Session] = {}
+        self.tabs: dict[int, Tab] = {}
         self.server = None
         self._lock = threading.Lock()
 
@@ -280,8 +280,8 @@ class Viewer:
         return self.server.get_port()
 
     def stop(self) -> None:
-        for session in list(self.sessions.values()):
-            session.worker.stop()
+        for tab in list(self.tabs.values()):
+            tab.worker.stop()
         if self.server is not None:
             import contextlib
             import io
@@ -290,11 +290,11 @@ class Viewer:
                 self.server.stop()
 
     def _connect(self, client) -> None:
-        session = Session(self, client)
+        tab = Tab(self, client)
         with self._lock:
-            self.sessions[client.client_id] = session
-        self._build_panel(session)
-        session.worker.start()
+            self.tabs[client.client_id] = tab
+        self._build_panel(tab)
+        tab.worker.start()
         cam = client.camera
         first = self.first_camera._replace(aspect=float(cam.aspect))
         with client.atomic():
@@ -302,22 +302,22 @@ class Viewer:
             cam.position = first.position
             cam.look_at = first.look_at
             cam.fov = first.fov
-        cam.on_update(lambda c: session.set_camera(_camera_snapshot(c)))
-        session.set_camera(first, still=True)
+        cam.on_update(lambda c: tab.set_camera(_camera_snapshot(c)))
+        tab.set_camera(first, still=True)
 
     def _disconnect(self, client) -> None:
         with self._lock:
-            session = self.sessions.pop(client.client_id, None)
-        if session is not None:
-            session.worker.stop()
+            tab = self.tabs.pop(client.client_id, None)
+        if tab is not None:
+            tab.worker.stop()
 
-    def _build_panel(self, session: Session) -> None:
-        gui = session.client.gui
-        session.status = gui.add_markdown("warming up…")
+    def _build_panel(self, tab: Tab) -> None:
+        gui = tab.client.gui
+        tab.status = gui.add_markdown("warming up…")
         save_png = gui.add_button("Save image and config")
         reset = gui.add_button("Reset to the config")
-        save_png.on_click(lambda _: session.slot.post(do_save=None))
-        reset.on_click(lambda _: self._reset(session))
+        save_png.on_click(lambda _: tab.slot.post(do_save=None))
+        reset.on_click(lambda _: self._reset(tab))
         self.plots = {}
         folders: dict[str, Any] = {}
         for c in self.controls:
@@ -325,15 +325,15 @@ class Viewer:
                 folders[c.group] = gui.add_folder(c.group, expand_by_default=False)
                 if c.group.startswith("materials.") and _is_sellmeier(self.scene, c.group):
                     with folders[c.group]:
-                        self._glass_dropdown(session, c.group)
+                        self._glass_dropdown(tab, c.group)
             with folders[c.group]:
                 h = gui.add_slider(c.label, c.low, c.high, c.step, c.value)
-            h.on_update(lambda e, c=c: session.set_value(c.path, c.index, float(e.target.value)))
-            session.handles[(c.path, c.index)] = h
-        self._add_plots(session)
+            h.on_update(lambda e, c=c: tab.set_value(c.path, c.index, float(e.target.value)))
+            tab.handles[(c.path, c.index)] = h
+        self._add_plots(tab)
 
-    def _glass_dropdown(self, session: Session, group: str) -> None:
-        gui = session.client.gui
+    def _glass_dropdown(self, tab: Tab, group: str) -> None:
+        gui = tab.client.gui
         glass = self.scene.config["materials"][group.split(".")[1]].get("glass") or "N-BK7"
         d = gui.add_dropdown("glass", panel.GLASS_CHOICES, initial_value=glass)
 
@@ -341,42 +341,42 @@ class Viewer:
             b, c = dielectric.GLASSES[d.value]
             for path, values in ((f"{group}.sellmeier_b", b), (f"{group}.sellmeier_c", c)):
                 for i, v in enumerate(values):
-                    h = session.handles.get((path, i))
+                    h = tab.handles.get((path, i))
                     if h is not None:
                         h.value = float(v)  # fires set_value
 
         d.on_update(pick)
 
-    def _reset(self, session: Session) -> None:
+    def _reset(self, tab: Tab) -> None:
         for c in self.controls:
-            session.handles[(c.path, c.index)].value = c.value
-        session.overrides.clear()
-        session.slot.post(params={})
-        first = self.first_camera._replace(aspect=float(session.client.camera.aspect))
-        with session.client.atomic():
-            session.client.camera.position = first.position
-            session.client.camera.look_at = first.look_at
-            session.client.camera.fov = first.fov
-        session.set_camera(first, still=True)
+            tab.handles[(c.path, c.index)].value = c.value
+        tab.overrides.clear()
+        tab.slot.post(params={})
+        first = self.first_camera._replace(aspect=float(tab.client.camera.aspect))
+        with tab.client.atomic():
+            tab.client.camera.position = first.position
+            tab.client.camera.look_at = first.look_at
+            tab.client.camera.fov = first.fov
+        tab.set_camera(first, still=True)
 
     # ----------------------------------------------------------------- plots
-    def _add_plots(self, session: Session) -> None:
-        session.plots = {}
-        gui = session.client.gui
+    def _add_plots(self, tab: Tab) -> None:
+        tab.plots = {}
+        gui = tab.client.gui
         folder = gui.add_folder("plots", expand_by_default=False)
         grid = self.scene.structure.grid
         x = _centres(grid)
         with folder:
             for where, y in self.curves.items():
-                session.plots[where] = gui.add_uplot(
+                tab.plots[where] = gui.add_uplot(
                     data=(x, y),
                     series=({"label": "nm"}, {"label": where, "stroke": "#e8590c", "width": 2}),
                     title=where,
                     aspect=2.0,
                 )
 
-    def update_plots(self, session: Session, params) -> None:
-        plots = getattr(session, "plots", None)
+    def update_plots(self, tab: Tab, params) -> None:
+        plots = getattr(tab, "plots", None)
         if not plots:
             return
         grid = self.scene.structure.grid
