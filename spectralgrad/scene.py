@@ -48,8 +48,8 @@ __all__ = [
 
 # Images smaller than this (pixels) skip the camera's sparse loop (adaptive
 # supersampling): below it, compiling it costs more than it saves (a 128 x 128
-# fit compiled its camera pass about twice as fast without the fourth
-# session's two such loops).
+# fit compiled its camera pass about twice as fast without the two such loops
+# of commit 63f9828).
 SPARSE_CAMERA_FROM = 256 * 256
 
 
