@@ -6,7 +6,7 @@ Renders a room holding a mesh sphere of growing triangle count (icospheres of
 80 to 20,480 triangles) with a shadowing point light, with
 `render.acceleration` "none" and "clusters", times the lightmap pass (shadow
 rays) and the camera pass (primary rays) warm, checks that both give the same
-image, and prints the table and the crossing point. `spectralgrad.accel.
+image, and prints the table and the crossing point. `spectralgrad.rays.accel.
 ACCELERATE_ABOVE` (what "auto" uses) should sit at that crossing point.
 """
 
@@ -70,7 +70,7 @@ def main(argv=None):
     args = p.parse_args(argv)
 
     import spectralgrad as sg
-    from spectralgrad import renderer
+    from spectralgrad.passes import compose as renderer
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:

@@ -38,9 +38,10 @@ import jax.numpy as jnp
 import numpy as np
 
 import spectralgrad as sg
-from spectralgrad import beams, dielectric
-from spectralgrad.materials import evaluate_spectra, fold
-from spectralgrad.world import build_world
+from spectralgrad.geometry.world import build_world
+from spectralgrad.optics import dielectric
+from spectralgrad.passes import beams
+from spectralgrad.spectra.materials import evaluate_spectra, fold
 
 CONFIG = pathlib.Path(__file__).resolve().parents[1] / "configs" / "prism.toml"
 LASER = CONFIG.with_name("prism_laser.toml")

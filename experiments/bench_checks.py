@@ -27,7 +27,8 @@ def _median(f, repeats):
 
 def main(argv=None):
     import spectralgrad as sg
-    from spectralgrad import checks, renderer
+    from spectralgrad.config import checks
+    from spectralgrad.passes import compose as renderer
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("config", nargs="?", default="configs/room.toml")

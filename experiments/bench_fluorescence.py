@@ -25,8 +25,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from spectralgrad import fluorescence, observer
-from spectralgrad.spectrum import WavelengthGrid
+from spectralgrad.spectra import fluorescence, observer
+from spectralgrad.spectra.spectrum import WavelengthGrid
 
 PARAMS = {
     "excitation_center": 350.0,

@@ -21,8 +21,8 @@ import jax.numpy as jnp
 
 
 def _folded(structure, data, params):
-    from spectralgrad.direct import exact_fold
-    from spectralgrad.materials import evaluate_spectra, fold
+    from spectralgrad.spectra.direct import exact_fold
+    from spectralgrad.spectra.materials import evaluate_spectra, fold
 
     folded = fold(data["cmf"], evaluate_spectra(structure, data, params))
     if structure.direct_light == "exact":

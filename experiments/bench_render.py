@@ -58,8 +58,8 @@ def main(argv=None):
 
     t0 = time.perf_counter()
     import spectralgrad as sg
-    from spectralgrad import renderer
-    from spectralgrad.scene import parse_assignment
+    from spectralgrad.passes import compose as renderer
+    from spectralgrad.scene.load import parse_assignment
 
     t_import = time.perf_counter() - t0
     overrides = [parse_assignment(s) for s in args.set]
@@ -129,8 +129,10 @@ def breakdown(st, data, params, lightmap, timed) -> dict:
 
     import jax.numpy as jnp
 
-    from spectralgrad import camera, raycast, renderer
-    from spectralgrad.world import build_world
+    from spectralgrad.geometry.world import build_world
+    from spectralgrad.passes import camera
+    from spectralgrad.passes import compose as renderer
+    from spectralgrad.rays import raycast
 
     @jax.jit
     def nearest(data, params):
@@ -199,8 +201,8 @@ def grad_case(args) -> None:
     import numpy as np
 
     import spectralgrad as sg
-    from spectralgrad import renderer
-    from spectralgrad.scene import parse_assignment
+    from spectralgrad.passes import compose as renderer
+    from spectralgrad.scene.load import parse_assignment
 
     overrides = [parse_assignment(s) for s in args.set]
     if args.width:

@@ -66,7 +66,7 @@ def chart_config(illuminant: str, chart: str, bins: int, mode: str) -> dict:
 
 def folded_ambient(scene) -> np.ndarray:
     """The (M, 3) XYZ of each material under the ambient light, as the renderer folds it."""
-    from spectralgrad import renderer
+    from spectralgrad.passes import compose as renderer
 
     _, folded = renderer._prepare(scene.structure, scene.data, scene.params)
     return np.asarray(folded.ambient, np.float64)
@@ -74,7 +74,7 @@ def folded_ambient(scene) -> np.ndarray:
 
 def errors(illuminant: str, chart: str, bins: int, mode: str) -> np.ndarray:
     import spectralgrad as sg
-    from spectralgrad.observer import delta_e_2000
+    from spectralgrad.spectra.observer import delta_e_2000
 
     scene = sg.load_scene(chart_config(illuminant, chart, bins, mode))
     ref, white = reference(illuminant, chart)

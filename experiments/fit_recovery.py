@@ -43,9 +43,9 @@ import time
 
 import numpy as np
 
-from spectralgrad import fitting
 from spectralgrad.errors import ConfigError
-from spectralgrad.scene import parse_assignment
+from spectralgrad.fit import solve as fitting
+from spectralgrad.scene.load import parse_assignment
 
 
 def parse_stages(text: str) -> list[fitting.Stage]:
@@ -112,7 +112,7 @@ def target_config(path: str, overrides: list[tuple[str, object]]) -> dict:
     """The fit config with `overrides` added to its `[set]` (so they win over it)."""
     import pathlib
 
-    from spectralgrad.scene import load_config
+    from spectralgrad.scene.load import load_config
 
     cfg, base_dir = load_config(path)
     if isinstance(cfg.get("scene"), str):
@@ -125,7 +125,7 @@ def rendered_targets(fit_spec: fitting.FitSpec, target_spec: fitting.FitSpec) ->
     """`fit_spec` with every target replaced by its image rendered from `target_spec`'s scene."""
     import jax.numpy as jnp
 
-    from spectralgrad.renderer import render_uncached
+    from spectralgrad.passes.compose import render_uncached
 
     scenes = [t.scene or target_spec.scene for t in target_spec.targets]
     layout = fitting._resolve_free(target_spec.free, scenes)

@@ -68,8 +68,8 @@ def main(argv=None):
 
     jax.config.update("jax_enable_x64", True)
     import spectralgrad as sg
-    from spectralgrad import observer
-    from spectralgrad.camera import project
+    from spectralgrad.passes.camera import project
+    from spectralgrad.spectra import observer
 
     scene = sg.load_scene(CONFIG, [("render.width", 320), ("render.height", 180)])
     image = np.asarray(sg.render(scene), np.float64)

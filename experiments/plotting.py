@@ -94,7 +94,7 @@ def loglog_plot(
 
 def image_strip(path, images: list[np.ndarray], labels: list[str]) -> pathlib.Path:
     """Linear sRGB images side by side (sRGB encoded), each with a label."""
-    from spectralgrad.observer import to_uint8
+    from spectralgrad.spectra.observer import to_uint8
 
     tiles = [Image.fromarray(to_uint8(np.asarray(im, np.float32))) for im in images]
     h = max(t.height for t in tiles) + 18

@@ -26,11 +26,12 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 import spectralgrad as sg
-from spectralgrad import beams, observer
-from spectralgrad.materials import evaluate_spectra, fold
-from spectralgrad.scene import parse_assignment
-from spectralgrad.trace import trace_paths
-from spectralgrad.world import build_world
+from spectralgrad.geometry.world import build_world
+from spectralgrad.passes import beams
+from spectralgrad.passes.paths import trace_paths
+from spectralgrad.scene.load import parse_assignment
+from spectralgrad.spectra import observer
+from spectralgrad.spectra.materials import evaluate_spectra, fold
 
 OUT = pathlib.Path(__file__).resolve().parent / "out"
 CONFIG = pathlib.Path(__file__).resolve().parents[1] / "configs" / "prism.toml"

@@ -34,7 +34,7 @@ def main(argv=None):
     from PIL import Image
 
     import spectralgrad as sg
-    from spectralgrad import observer
+    from spectralgrad.spectra import observer
 
     images = {}
     for rule in (False, True):

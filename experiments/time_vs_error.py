@@ -56,7 +56,7 @@ def upsample(image: np.ndarray, shape) -> np.ndarray:
 
 def render_timed(config, overrides, repeats):
     import spectralgrad as sg
-    from spectralgrad import renderer
+    from spectralgrad.passes import compose as renderer
 
     scene = sg.load_scene(config, overrides)
     fn = functools.partial(renderer.render_uncached, scene)

@@ -62,8 +62,8 @@ import jax
 import numpy as np
 
 import spectralgrad as sg
-from spectralgrad import renderer
 from spectralgrad.errors import ConfigError
+from spectralgrad.passes import compose as renderer
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 import plotting  # noqa: E402
@@ -420,8 +420,8 @@ def traced_centroid(config, glass, n, width, height, rays=4096) -> tuple[float, 
     tells which renderer's image sits off the geometry. Same pixel convention as
     `centroid`.
     """
-    from spectralgrad import camera
-    from spectralgrad.trace import trace_paths
+    from spectralgrad.passes import camera
+    from spectralgrad.passes.paths import trace_paths
 
     scene = sg.load_scene(
         config,

@@ -7,7 +7,7 @@
 Both renderers draw `configs/room_direct.toml`: a diffuse room with cubes and
 tetrahedra, ColorChecker reflectances, three point lights with blackbody and
 Gaussian spectra, direct light with shadows. Mitsuba gets the same world-space
-triangles (one PLY file per material, written from `spectralgrad.world`, winding
+triangles (one PLY file per material, written from `spectralgrad.geometry.world`, winding
 kept), the same continuous spectra sampled every 1 nm (not spectralgrad's bin
 averages) and a box pixel filter, and renders with its `direct` integrator. Both
 compute one physical quantity: π × the radiance leaving each surface
@@ -54,9 +54,10 @@ import jax
 import numpy as np
 
 import spectralgrad as sg
-from spectralgrad import observer, renderer, spectrum
 from spectralgrad.errors import ConfigError
-from spectralgrad.world import build_world
+from spectralgrad.geometry.world import build_world
+from spectralgrad.passes import compose as renderer
+from spectralgrad.spectra import observer, spectrum
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 OUT = ROOT / "experiments" / "out"

@@ -7,7 +7,7 @@ import pytest
 import trimesh
 
 import spectralgrad as sg
-from spectralgrad import accel, raycast
+from spectralgrad.rays import accel, raycast
 
 from .helpers import plane_scene
 

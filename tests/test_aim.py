@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 import spectralgrad as sg
-from spectralgrad.aim import aim_beam
-from spectralgrad.cli import main
-from spectralgrad.scene import load_config, set_by_path
-from spectralgrad.trace import trace_paths
+from spectralgrad.cli.main import main
+from spectralgrad.passes.paths import trace_paths
+from spectralgrad.scene.aim import aim_beam
+from spectralgrad.scene.load import load_config, set_by_path
 
 # SCHOTT data sheets: n_d at 587.56 nm.
 N_D = {"N-BK7": 1.51680, "N-SF11": 1.78472}

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 import spectralgrad as sg
-from spectralgrad import schema
+from spectralgrad.config import schema
+from spectralgrad.passes import compose
 
 from .helpers import plane_scene
 
@@ -52,7 +53,7 @@ def test_render_rejects_what_the_config_would(scene, path, value, message):
         sg.render(scene, params)
     assert str(e.value).startswith(message), str(e.value)
     with pytest.raises(sg.ConfigError):
-        sg.renderer.render_uncached(scene, params)
+        compose.render_uncached(scene, params)
 
 
 def test_gaussian_widths_and_float32_values_read_as_written():
@@ -93,7 +94,7 @@ def test_valid_values_render_and_transformations_are_not_checked(scene):
 
 
 def test_glass_parameters_are_checked_too():
-    from spectralgrad.checks import check_params
+    from spectralgrad.config.checks import check_params
 
     scene = sg.load_scene(
         "configs/prism.toml", [("render.width", 8), ("render.height", 6), ("wavelengths.bins", 4)]

@@ -9,11 +9,11 @@ import warnings
 import numpy as np
 import pytest
 
-from spectralgrad import observer
-from spectralgrad.cli import main
+from spectralgrad.cli.main import main
 from spectralgrad.errors import ConfigError
-from spectralgrad.renderer import render
-from spectralgrad.scene import describe, load_scene
+from spectralgrad.passes.compose import render
+from spectralgrad.scene.load import describe, load_scene
+from spectralgrad.spectra import observer
 from tests.helpers import plane_scene
 
 with warnings.catch_warnings():

@@ -35,7 +35,7 @@ material = "grey"
 def run(*args, cwd):
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     return subprocess.run(
-        [sys.executable, "-m", "spectralgrad.cli", *map(str, args)],
+        [sys.executable, "-m", "spectralgrad.cli.main", *map(str, args)],
         cwd=cwd,
         capture_output=True,
         text=True,
@@ -156,7 +156,7 @@ def test_shipped_configs_load():
 
 
 def test_the_compilation_cache_directory_follows_the_environment(monkeypatch, tmp_path):
-    from spectralgrad import cache
+    from spectralgrad.cli import xla_cache as cache
 
     monkeypatch.setenv("SPECTRALGRAD_XLA_CACHE", "off")
     assert cache.cache_dir() is None and cache.enable_compilation_cache() is None
@@ -169,7 +169,7 @@ def test_the_compilation_cache_directory_follows_the_environment(monkeypatch, tm
 
 def test_outputs_get_the_mode_a_plain_open_would_give(tmp_path):
     # Written atomically through mkstemp (0600), renamed with the umask's mode.
-    from spectralgrad import io as sgio
+    from spectralgrad.io import images as sgio
 
     old = os.umask(0o022)
     try:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import spectralgrad as sg
-from spectralgrad.camera import project
+from spectralgrad.passes.camera import project
 
 CHART = "ColorChecker N Ohta"
 SHAPE = colour.SpectralShape(360, 830, 1)
@@ -144,8 +144,8 @@ def _pairs_reference():
 
 def _pair_errors(bins: int, mode: str, reference) -> np.ndarray:
     """ΔE2000 per (illuminant, patch) of the folded diffuse colours."""
-    from spectralgrad import renderer
-    from spectralgrad.observer import delta_e_2000
+    from spectralgrad.passes import compose as renderer
+    from spectralgrad.spectra.observer import delta_e_2000
 
     scene = sg.load_scene(_pairs_scene(bins, mode))
     _, folded = renderer._prepare(scene.structure, scene.data, scene.params)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import spectralgrad as sg
-from spectralgrad.scene import describe, parse_assignment
+from spectralgrad.scene.load import describe, parse_assignment
 
 from .helpers import plane_scene
 
@@ -193,7 +193,7 @@ def test_bad_assignments(text):
 def test_readme_config_reference_is_current():
     import pathlib
 
-    from spectralgrad import schema
+    from spectralgrad.config import schema
 
     readme = pathlib.Path(__file__).resolve().parents[1] / "README.md"
     assert schema.readme_block(readme) == schema.reference().strip(), "run `make reference`"

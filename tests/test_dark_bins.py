@@ -13,10 +13,12 @@ import numpy as np
 import pytest
 
 import spectralgrad as sg
-from spectralgrad import beams, dielectric, fitting
-from spectralgrad import renderer as render_mod
-from spectralgrad.scene import describe
-from spectralgrad.world import build_world
+from spectralgrad.fit import solve as fitting
+from spectralgrad.geometry.world import build_world
+from spectralgrad.optics import dielectric
+from spectralgrad.passes import beams
+from spectralgrad.passes import compose as render_mod
+from spectralgrad.scene.load import describe
 
 from .test_dispersion import _beam_scene, _trace
 
@@ -175,7 +177,7 @@ def test_a_beam_dark_everywhere_traces_nothing(tmp_path):
     csv.write_text("wavelength_nm,power\n800,1\n900,1\n")
     cfg = _beam_scene()
     cfg["beams"]["sun"]["spectrum"] = {"type": "csv", "file": str(csv)}
-    from spectralgrad.diagnostics import DarkSourceWarning
+    from spectralgrad.scene.diagnostics import DarkSourceWarning
 
     with pytest.warns(DarkSourceWarning, match="beams.sun: its spectrum is zero"):
         scene = sg.load_scene(cfg)

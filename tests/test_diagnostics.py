@@ -1,4 +1,4 @@
-"""Warnings about light a scene loses silently (`spectralgrad.diagnostics`)."""
+"""Warnings about light a scene loses silently (`spectralgrad.scene.diagnostics`)."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import warnings
 import pytest
 
 import spectralgrad as sg
-from spectralgrad import diagnostics
-from spectralgrad.cli import main
-from spectralgrad.scene import load_config, set_by_path
+from spectralgrad.cli.main import main
+from spectralgrad.scene import diagnostics
+from spectralgrad.scene.load import load_config, set_by_path
 
 SCENE = """
 [render]

@@ -22,9 +22,9 @@ import numpy as np
 import pytest
 
 import spectralgrad as sg
-from spectralgrad.camera import project
-from spectralgrad.observer import linear_srgb_to_xyz
-from spectralgrad.scene import get_by_path
+from spectralgrad.passes.camera import project
+from spectralgrad.scene.load import get_by_path
+from spectralgrad.spectra.observer import linear_srgb_to_xyz
 
 from .helpers import plane_scene
 
@@ -133,7 +133,7 @@ def test_fluorescent_patch_matches_an_independent_1nm_model(source):
 
 def test_the_reference_can_fail_on_the_bins():
     """Folded on the 42 bins, the narrow UV line's emission is off by more than 0.2 %."""
-    from spectralgrad import renderer
+    from spectralgrad.passes import compose as renderer
 
     scene = sg.load_scene(_patch_scene(SOURCES["narrow UV"], mode="bins"))
     prepare = jax.jit(renderer._prepare, static_argnums=0)

@@ -11,10 +11,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import spectralgrad as sg
-from spectralgrad import beams, dielectric
-from spectralgrad import renderer as render_mod
-from spectralgrad.scene import set_by_path
-from spectralgrad.world import build_world
+from spectralgrad.geometry.world import build_world
+from spectralgrad.optics import dielectric
+from spectralgrad.passes import beams
+from spectralgrad.passes import compose as render_mod
+from spectralgrad.scene.load import set_by_path
 
 from .helpers import central_difference
 

@@ -18,10 +18,10 @@ import numpy as np
 import pytest
 
 import spectralgrad as sg
-from spectralgrad import beams
 from spectralgrad.errors import ConfigError
-from spectralgrad.trace import trace_paths
-from spectralgrad.world import build_world
+from spectralgrad.geometry.world import build_world
+from spectralgrad.passes import beams
+from spectralgrad.passes.paths import trace_paths
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 
@@ -108,7 +108,7 @@ def test_luxcore_properties_match_the_config(scene, tmp_path):
 
 
 def test_cauchy_index_is_spectralgrads():
-    from spectralgrad import dielectric
+    from spectralgrad.optics import dielectric
 
     wl = np.array([400.0, 550.0, 700.0])
     params = {"cauchy_a": 1.4299, "cauchy_b": 0.03, "cauchy_c": 0.0}

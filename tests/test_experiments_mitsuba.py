@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 
 import spectralgrad as sg
-from spectralgrad import observer, spectrum
 from spectralgrad.errors import ConfigError
-from spectralgrad.world import build_world
+from spectralgrad.geometry.world import build_world
+from spectralgrad.spectra import observer, spectrum
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 

@@ -20,8 +20,11 @@ import pytest
 from PIL import Image
 
 import spectralgrad as sg
-from spectralgrad import cli, fitting, observer, transforms
-from spectralgrad import io as sgio
+from spectralgrad.cli import main as cli
+from spectralgrad.fit import bijections as transforms
+from spectralgrad.fit import solve as fitting
+from spectralgrad.io import images as sgio
+from spectralgrad.spectra import observer
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 DATA = REPO / "tests" / "data"
@@ -292,7 +295,7 @@ def test_bad_targets_raise_config_errors():
 def _run(*args, cwd=REPO, **kw):
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     return subprocess.run(
-        [sys.executable, "-m", "spectralgrad.cli", *map(str, args)],
+        [sys.executable, "-m", "spectralgrad.cli.main", *map(str, args)],
         cwd=cwd,
         capture_output=True,
         text=True,
@@ -413,7 +416,7 @@ def test_cli_ctrl_c_writes_the_fit_so_far(tmp_path):
     old = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "spectralgrad.cli", "fit", str(cfg), "-o", str(out)],
+            [sys.executable, "-m", "spectralgrad.cli.main", "fit", str(cfg), "-o", str(out)],
             cwd=REPO,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,

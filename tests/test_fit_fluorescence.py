@@ -7,7 +7,7 @@ import pathlib
 
 import pytest
 
-from spectralgrad import fitting
+from spectralgrad.fit import solve as fitting
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 CONFIG = REPO / "configs" / "fit_fluorescence.toml"

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 import spectralgrad as sg
-from spectralgrad import fitting
-from spectralgrad import io as sgio
-from spectralgrad.cli import main
-from spectralgrad.renderer import render_uncached
+from spectralgrad.cli.main import main
+from spectralgrad.fit import solve as fitting
+from spectralgrad.io import images as sgio
+from spectralgrad.passes.compose import render_uncached
 
 DATA = pathlib.Path(__file__).resolve().parent / "data"
 SCENE = DATA / "tiny_scene.toml"

@@ -21,9 +21,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import spectralgrad as sg
-from spectralgrad import fluorescence, materials, observer
-from spectralgrad.camera import project
-from spectralgrad.spectrum import WavelengthGrid
+from spectralgrad.passes.camera import project
+from spectralgrad.spectra import fluorescence, materials, observer
+from spectralgrad.spectra.spectrum import WavelengthGrid
 
 from .helpers import plane_scene
 
@@ -555,7 +555,7 @@ def test_measured_matrix_is_resampled_stokes_masked_and_checked(tmp_path):
 
 
 def test_info_shows_the_fluorescence_pass_and_the_grid(capsys):
-    from spectralgrad.cli import main
+    from spectralgrad.cli.main import main
 
     config = pathlib.Path(__file__).parent.parent / "configs" / "uv_paper.toml"
     assert main(["info", str(config)]) == 0
@@ -567,8 +567,8 @@ def test_info_shows_the_fluorescence_pass_and_the_grid(capsys):
 @pytest.mark.slow
 def test_a_uv_beam_through_a_prism_makes_a_fluorescent_wall_glow():
     """Beams splat through `Folded.response`: UV light a plain wall cannot show glows."""
-    from spectralgrad import beams
-    from spectralgrad.world import build_world
+    from spectralgrad.geometry.world import build_world
+    from spectralgrad.passes import beams
 
     from .test_dispersion import _beam_scene
 

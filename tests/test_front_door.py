@@ -13,7 +13,7 @@ import time
 import numpy as np
 import pytest
 
-from spectralgrad import cli
+from spectralgrad.cli import main as cli
 
 from .test_cli import SCENE
 
@@ -50,7 +50,7 @@ def _no_load(*args, **kw):
 
 def test_an_unwritable_output_is_found_before_the_scene_is_loaded(scene_file, capsys, monkeypatch):
     # /proc passes os.access(W_OK) for root but takes no new file.
-    monkeypatch.setattr("spectralgrad.scene.load_scene", _no_load)
+    monkeypatch.setattr("spectralgrad.scene.load.load_scene", _no_load)
     code, _, err = main(capsys, "render", scene_file, "-o", "/proc/x.png")
     assert code == 2
     assert re.match(r"spectralgrad: error: /proc/x\.png: cannot write in /proc", one_line(err))
@@ -122,7 +122,7 @@ def _spawn(args, **kw):
     old = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         return subprocess.Popen(
-            [sys.executable, "-m", "spectralgrad.cli", *map(str, args)],
+            [sys.executable, "-m", "spectralgrad.cli.main", *map(str, args)],
             env=env,
             text=True,
             **kw,
@@ -309,7 +309,7 @@ def test_bounds_print_as_written(scene_file, capsys):
 def test_a_scene_too_big_for_the_machine_is_refused_with_its_estimate(
     scene_file, tmp_path, capsys, monkeypatch
 ):
-    monkeypatch.setattr("spectralgrad.renderer.render", _no_load)  # refused before any work
+    monkeypatch.setattr("spectralgrad.passes.compose.render", _no_load)  # refused before any work
     big = ["--width", "16384", "--height", "16384", "--set", "render.supersampling=16"]
     out = tmp_path / "x.npy"
     code, _, err = main(capsys, "render", scene_file, "-o", out, *big)

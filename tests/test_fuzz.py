@@ -22,7 +22,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from spectralgrad import cli, schema
+from spectralgrad.cli import main as cli
+from spectralgrad.config import schema
 
 EXAMPLES = int(os.environ.get("SPECTRALGRAD_FUZZ_EXAMPLES", "30"))
 # Renders that pass validation compile a new program each (seconds): only the

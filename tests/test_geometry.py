@@ -1,4 +1,4 @@
-"""Tests for spectralgrad.geometry, against trimesh, scipy and analytic formulas."""
+"""Tests for spectralgrad.geometry.shapes, against trimesh, scipy and analytic formulas."""
 
 from __future__ import annotations
 
@@ -14,8 +14,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from spectralgrad import geometry as g
 from spectralgrad.errors import ConfigError
+from spectralgrad.geometry import shapes as g
 
 DATA = pathlib.Path(__file__).parent / "data" / "meshes"
 SOLIDS = {"room": -1.0, "cube": 1.0, "tetrahedron": 1 / (6 * math.sqrt(2)), "prism": 0.25 * 3**0.5}

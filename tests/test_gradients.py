@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 import spectralgrad as sg
-from spectralgrad import renderer
+from spectralgrad.passes import compose as renderer
 
 from .helpers import plane_scene
 

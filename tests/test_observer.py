@@ -1,4 +1,4 @@
-"""Tests for spectralgrad.observer against colour-science at 1 nm."""
+"""Tests for spectralgrad.spectra.observer against colour-science at 1 nm."""
 
 import warnings
 
@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from spectralgrad.observer import (
+from spectralgrad.spectra.observer import (
     LINEAR_SRGB_TO_XYZ,
     XYZ_TO_LINEAR_SRGB,
     Y_NORM,
@@ -21,7 +21,7 @@ from spectralgrad.observer import (
     to_uint8,
     xyz_to_linear_srgb,
 )
-from spectralgrad.spectrum import (
+from spectralgrad.spectra.spectrum import (
     WavelengthGrid,
     bin_tabulated,
     colorchecker_names,

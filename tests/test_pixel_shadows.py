@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import spectralgrad as sg
-from spectralgrad import scene as scene_mod
+from spectralgrad.scene import load as scene_mod
 
 from .helpers import central_difference, plane_scene
 

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from spectralgrad import geometry
+from spectralgrad.geometry import shapes as geometry
 
 
 def _faces(kind, **opts):

@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from spectralgrad import raycast
+from spectralgrad.rays import raycast
 
 from .helpers import central_difference
 

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 import spectralgrad as sg
-from spectralgrad import observer
-from spectralgrad import renderer as render_mod
-from spectralgrad.lightmap import texel_positions
-from spectralgrad.world import build_world
+from spectralgrad.geometry.world import build_world
+from spectralgrad.passes import compose as render_mod
+from spectralgrad.passes.lightmap import texel_positions
+from spectralgrad.spectra import observer
 
 from .helpers import central_difference, plane_scene
 
@@ -433,7 +433,8 @@ def test_the_pinhole_camera_pass_equals_the_general_ray_caster(tmp_path, monkeyp
     and a missed background (float64, rtol 1e-10). Its gradient with respect to
     the camera and a light agrees too, in tiles of 8 x 6 rays, some of which see
     the ball and some not."""
-    from spectralgrad import camera, raycast
+    from spectralgrad.passes import camera
+    from spectralgrad.rays import raycast
 
     cfg = _ball_config(
         tmp_path,
@@ -554,8 +555,9 @@ def test_adaptive_supersampling_refines_exactly_the_edge_pixels(tmp_path, monkey
     float64 central differences. Small blocks make several of them run and the
     rest be skipped; small tiles (12 of them) make the edge pixels go in Z order
     of the tiles."""
-    from spectralgrad import camera, raycast
-    from spectralgrad import scene as scene_mod
+    from spectralgrad.passes import camera
+    from spectralgrad.rays import raycast
+    from spectralgrad.scene import load as scene_mod
 
     monkeypatch.setattr(scene_mod, "SPARSE_CAMERA_FROM", 0)  # the sparse loop at this size too
     grey = {"diffuse": 0.5}  # no specular: specular only in the tiles that see the ball
@@ -629,7 +631,7 @@ def test_edge_pixels_flags_both_sides_of_a_change_and_pixels_holding_a_vertex():
     """`camera.edge_pixels`: a pixel is flagged iff one of its 8 neighbours sees
     another triangle (or nothing), or a vertex in front of the camera projects
     into it; a vertex behind the camera flags nothing."""
-    from spectralgrad import camera
+    from spectralgrad.passes import camera
 
     index = np.full((6, 8), 3, np.int32)
     index[2:4, 3:6] = 7
@@ -658,7 +660,7 @@ def test_edge_pixels_flags_both_sides_of_a_change_and_pixels_holding_a_vertex():
 def test_z_order_visits_tiles_in_morton_order():
     """The edge loop's tile order: Morton's on a 4 x 4 grid (row-major tile
     numbers), and a permutation of the tiles on grids of any shape."""
-    from spectralgrad import camera
+    from spectralgrad.passes import camera
 
     want = [0, 1, 4, 5, 2, 3, 6, 7, 8, 9, 12, 13, 10, 11, 14, 15]
     assert camera._z_order(4, 4).tolist() == want

@@ -7,10 +7,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from spectralgrad import io, observer
-from spectralgrad.cli import main
-from spectralgrad.renderer import render
-from spectralgrad.scene import describe, load_scene, set_by_path
+from spectralgrad.cli.main import main
+from spectralgrad.io import images as io
+from spectralgrad.passes.compose import render
+from spectralgrad.scene.load import describe, load_scene, set_by_path
+from spectralgrad.spectra import observer
 from tests.helpers import plane_scene
 from tests.test_dispersion import _beam_scene
 
@@ -125,7 +126,7 @@ def test_sparse_loop_of_the_adaptive_camera_carries_any_channel_count():
     flagged entries get the mean of their rays' values, skipped blocks zeros."""
     import jax.numpy as jnp
 
-    from spectralgrad import camera
+    from spectralgrad.passes import camera
 
     flag = jnp.asarray(np.arange(40) % 7 == 3)
 

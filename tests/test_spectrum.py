@@ -1,4 +1,4 @@
-"""Tests for spectralgrad.spectrum against independent references.
+"""Tests for spectralgrad.spectra.spectrum against independent references.
 
 References are colour-science data, scipy constants and fine numerical
 quadrature. Tests that need float64 in jax enable it locally, so they pass
@@ -18,7 +18,7 @@ import scipy.integrate
 from scipy.special import erfc as sp_erfc
 
 from spectralgrad.errors import ConfigError
-from spectralgrad.spectrum import (
+from spectralgrad.spectra.spectrum import (
     SpectrumSpec,
     WavelengthGrid,
     bin_tabulated,

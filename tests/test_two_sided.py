@@ -16,7 +16,9 @@ import numpy as np
 import pytest
 
 import spectralgrad as sg
-from spectralgrad import diagnostics, geometry
+from spectralgrad.geometry import shapes as geometry
+from spectralgrad.scene import diagnostics
+from spectralgrad.scene.load import set_by_path
 
 from .helpers import plane_scene
 
@@ -34,7 +36,7 @@ def _config(**over):
     )
     cfg["objects"]["floor"]["position"] = [0.3, 0.0, -0.2]  # texel centres off the light's axis
     for key, value in over.items():
-        cfg = sg.scene.set_by_path(cfg, key, value)
+        cfg = set_by_path(cfg, key, value)
     return cfg
 
 

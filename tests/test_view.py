@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import spectralgrad as sg
-from spectralgrad import schema
-from spectralgrad.camera import assemble_image, generate_rays
+from spectralgrad.config import schema
+from spectralgrad.passes.camera import assemble_image, generate_rays
 from spectralgrad.viewer import camera as vcam
 from spectralgrad.viewer import panel
 from spectralgrad.viewer.worker import LatestSlot, Worker
@@ -252,7 +252,7 @@ def test_camera_change_reuses_the_lit_textures_and_compiles_nothing(prism_viewer
 
 
 def _render_saved(toml, tmp_path):
-    from spectralgrad import cli
+    from spectralgrad.cli import main as cli
 
     out = tmp_path / "again.npy"
     assert cli.main(["render", str(toml), "-o", str(out), "--quiet"]) == 0
@@ -313,7 +313,7 @@ def test_server_starts_on_a_free_port_and_takes_the_next_when_taken(prism_viewer
     ],
 )
 def test_view_bad_input_exits_2_with_one_line_before_serving(args, message, capsys):
-    from spectralgrad import cli
+    from spectralgrad.cli import main as cli
 
     assert cli.main(["view", *args]) == 2
     out, err = capsys.readouterr()
@@ -326,7 +326,7 @@ def test_ctrl_c_exits_130_without_a_traceback(prism_viewer, monkeypatch, capsys)
     (In-process, on the prism the fixture compiled: the warm-up is then instant.)"""
     import signal
 
-    from spectralgrad import cli
+    from spectralgrad.cli import main as cli
     from spectralgrad.viewer import server
 
     real_sleep = time.sleep

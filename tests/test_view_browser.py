@@ -139,7 +139,7 @@ def test_keyboard_on_the_index_coefficient_moves_the_rainbow(live):
 
 
 def test_the_saved_config_reproduces_the_last_frame(live, tmp_path):
-    from spectralgrad import cli
+    from spectralgrad.cli import main as cli
 
     viewer, tab, page = live
     n = len(tab.saved)

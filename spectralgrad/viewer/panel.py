@@ -4,7 +4,7 @@ Every leaf of `scene.params` gets a control, except those the panel leaves to
 others (`OWNED_ELSEWHERE`): the camera's pose and fov (the browser's camera),
 tabulated spectra (`*.values`, shown in the plots) and objects' scale (it sets
 the number of texels, which is static). A vector gets one slider per component.
-Ranges come from the schema's bounds (`spectralgrad/schema.py`); where the
+Ranges come from the schema's bounds (`spectralgrad/config/schema.py`); where the
 schema gives none, from the value: an angle spans -180 to 180 degrees, a
 position the scene's extent around it, any other value up to four times it.
 """
@@ -17,8 +17,8 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
-from .. import schema
-from ..dielectric import GLASSES
+from spectralgrad.config import schema
+from spectralgrad.optics.dielectric import GLASSES
 
 __all__ = ["Control", "controls", "OWNED_ELSEWHERE", "field_of", "GLASS_CHOICES"]
 

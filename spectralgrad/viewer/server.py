@@ -18,10 +18,12 @@ from typing import Any
 
 import numpy as np
 
-from .. import dielectric, observer
-from ..errors import ConfigError
-from ..renderer import light_scene, render_camera
-from ..scene import SPARSE_CAMERA_FROM, Scene, replace
+from spectralgrad.errors import ConfigError
+from spectralgrad.optics import dielectric
+from spectralgrad.passes.compose import light_scene, render_camera
+from spectralgrad.scene.load import SPARSE_CAMERA_FROM, Scene, replace
+from spectralgrad.spectra import observer
+
 from . import camera as vcam
 from . import panel
 from .worker import LatestSlot, Worker
@@ -193,7 +195,7 @@ class Tab:
             stem = directory / (time.strftime("view-%Y%m%d-%H%M%S") + f"-{n}")
         from PIL import Image
 
-        from ..io import atomic_write
+        from spectralgrad.io.images import atomic_write
 
         png, toml = stem.with_suffix(".png"), stem.with_suffix(".toml")
         with atomic_write(png) as tmp:
@@ -393,7 +395,7 @@ def _centres(grid) -> np.ndarray:
 
 def _curves(scene: Scene, params) -> dict[str, np.ndarray]:
     """The plotted curves: light and beam spectra, n(λ) of glasses, fluorescence bands."""
-    from ..spectrum import evaluate_spectrum
+    from spectralgrad.spectra.spectrum import evaluate_spectrum
 
     s = scene.structure
     edges = np.asarray(s.grid.edges, np.float64)

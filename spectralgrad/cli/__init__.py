@@ -1,0 +1,1 @@
+"""The command line: `spectralgrad render|info|trace|fit|aim|view`."""

@@ -1,0 +1,170 @@
+"""`spectralgrad fit`: run a fit config, show progress, checkpoint, write the report.
+
+Kept apart from `cli.py` so that the command's parser stays one small table.
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+import sys
+import time
+
+from spectralgrad.cli import interrupt
+from spectralgrad.cli.progress import Progress
+from spectralgrad.errors import ConfigError
+from spectralgrad.fit import solve as fitting
+from spectralgrad.io import images as io
+
+__all__ = ["run_fit", "summary"]
+
+
+def _check_output_dir(path) -> pathlib.Path:
+    """Fail before any work if the fit's output directory cannot be made or written.
+
+    Nothing is created here: a missing directory is made by `_make_output_dir`
+    once the fit config has been validated, and only its parent must exist.
+    """
+    out = pathlib.Path(path)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(str(out), "is a file; the fit writes a directory")
+    if out.is_dir():
+        io.check_writable(out, str(out))
+        return out
+    parent = out.parent if str(out.parent) else pathlib.Path(".")
+    if not parent.is_dir():
+        raise ConfigError(str(out), f"the parent folder {parent} does not exist")
+    io.check_writable(parent, str(out))
+    return out
+
+
+def _make_output_dir(out: pathlib.Path) -> bool:
+    """Create the output directory if it is missing; True if this call made it."""
+    if out.is_dir():
+        return False
+    try:
+        out.mkdir()
+    except OSError as e:
+        raise ConfigError(str(out), f"cannot create the output directory: {e.strerror}") from None
+    return True
+
+
+class _Reporter:
+    """A one-line progress bar with the loss on a terminal, and a checkpoint file.
+
+    The checkpoint (`result.json` with `"status": "running"`) is rewritten after
+    the first step and then at most every `every` seconds, so even a killed fit
+    leaves its last values behind; the final report replaces it.
+    """
+
+    def __init__(self, progress: Progress, out: pathlib.Path, spec, max_steps, every=2.0):
+        self.progress, self.out, self.every = progress, out, every
+        self.stages = [s.label() for s in spec.stages]
+        self.max_steps = [s.max_steps or max_steps for s in spec.stages]
+        self.last = -math.inf
+        self.start = time.perf_counter()
+
+    def __call__(self, info):
+        k = info["stage"]
+        if self.progress.enabled:
+            done = sum(self.max_steps[:k])
+            total = sum(self.max_steps)
+            width = 24
+            filled = min(width, int(width * info["step"] / max(total, 1)))
+            bar = "#" * filled + "." * (width - filled)
+            self.progress.stream.write(
+                f"\r[{bar}] stage {k + 1}/{len(self.stages)} ({self.stages[k]}) "
+                f"step {info['step'] - done if info['step'] > done else info['step']} "
+                f"loss {info['loss']:.3e}   "
+            )
+            self.progress.stream.flush()
+        now = time.perf_counter()
+        if now - self.last >= self.every:
+            self.last = now
+            loss = info["loss"]
+            fitting.write_json(
+                self.out / "result.json",
+                {
+                    "status": "running",
+                    "stage": k,
+                    "steps": info["step"],
+                    "loss": loss if math.isfinite(loss) else None,
+                    "values": info["values"],
+                    "elapsed": now - self.start,
+                },
+            )
+
+    def close(self):
+        if self.progress.enabled:
+            self.progress.stream.write("\n")
+            self.progress.stream.flush()
+
+
+def summary(result: fitting.FitResult) -> str:
+    """A few lines a person reads after a fit."""
+    lines = []
+    for name in result.parameters:
+        value, truth = result.values[name], result.truth[name]
+        unc = (result.uncertainty or {}).get(name)
+        text = f"{name} = {_short(value)}"
+        if unc is not None:
+            text += f" ± {_short(unc)}"
+        text += f"  (initial {_short(result.initial[name])}, truth {_short(truth)})"
+        lines.append(text)
+    status = "converged" if result.converged else f"did not converge: {result.message}"
+    lines.append(
+        f"{status}; {result.steps} steps, loss {result.loss:.3e}, {result.wall_time:.1f} s"
+    )
+    return "\n".join(lines)
+
+
+def _short(v) -> str:
+    if v is None:
+        return "n/a"
+    if isinstance(v, list):
+        return "[" + ", ".join(_short(x) for x in v) + "]"
+    return f"{v:.6g}"
+
+
+def run_fit(args, overrides) -> int:
+    """The `fit` command (see `cli.py`)."""
+    progress = Progress(args.quiet)
+    out = _check_output_dir(args.output)
+    with progress.step(f"loading {args.config}"):
+        spec = fitting.load_fit_config(args.config, overrides)
+    kw = {}
+    if args.solver is not None:
+        if args.solver not in fitting.SOLVERS:
+            raise ConfigError(
+                "--solver", f"expected one of {', '.join(fitting.SOLVERS)}", args.solver
+            )
+        kw["solver"] = args.solver
+    if args.max_steps is not None:
+        if args.max_steps < 1:
+            raise ConfigError("--max-steps", "expected a positive integer", args.max_steps)
+        kw["max_steps"] = args.max_steps
+    created = _make_output_dir(out)
+    reporter = _Reporter(progress, out, spec, kw.get("max_steps", spec.max_steps))
+    try:
+        result = spec.run(callback=reporter, **kw)
+    except BaseException:
+        # A failure before the first checkpoint leaves no empty directory behind;
+        # a directory that existed before, or holds anything, is kept.
+        if created and not any(out.iterdir()):
+            out.rmdir()
+        raise
+    finally:
+        reporter.close()
+    # An interrupt that was swallowed (see interrupt.py) still ends the fit as one.
+    interrupted = interrupt.acknowledge() or result.interrupted
+    with progress.step(f"writing {out / 'result.json'} and fit.png"):
+        fitting.write_report(result, out)
+    if not args.quiet:
+        print(summary(result))
+    if interrupted:
+        print(f"spectralgrad: interrupted; wrote the fit so far to {out}", file=sys.stderr)
+        return 130
+    if not result.converged:
+        print(f"spectralgrad: the fit did not converge: {result.message}", file=sys.stderr)
+        return 3
+    return 0

@@ -1,0 +1,300 @@
+"""The `spectralgrad` command.
+
+    spectralgrad render CONFIG -o OUT [--set KEY=VALUE ...] [--width W] [--height H] [--spectral]
+                               [--quiet]
+    spectralgrad info CONFIG [--set KEY=VALUE ...] [--width W] [--height H]
+    spectralgrad trace CONFIG -o paths.json [--set KEY=VALUE ...]
+    spectralgrad aim CONFIG --beam NAME --object PRISM [--wavelength NM]
+    spectralgrad fit FIT_CONFIG -o DIR [--set KEY=VALUE ...] [--solver NAME] [--max-steps N]
+    spectralgrad view CONFIG [--set KEY=VALUE ...] [--host 127.0.0.1] [--port 8080]
+
+Every problem with the input prints one line naming the key or file and the
+value, and exits with code 2. Outputs are written atomically.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from spectralgrad.cli import interrupt
+from spectralgrad.errors import ConfigError
+
+__all__ = ["main"]
+
+EXIT_CODES = """exit codes:
+  0    done
+  1    internal error (a bug; SPECTRALGRAD_DEBUG=1 shows the traceback)
+  2    bad input: a config key or value, --set, a data file or an output path
+  3    fit: the solver did not converge (the best result is still written)
+  130  interrupted (Ctrl-C); no output is written, except by fit, which writes its best
+  141  standard output was closed early (e.g. piped into head), as for a tool killed by SIGPIPE"""
+
+
+def _parser() -> argparse.ArgumentParser:
+    from spectralgrad import __version__
+
+    p = argparse.ArgumentParser(
+        prog="spectralgrad",
+        description=__doc__.split("\n\n")[0],
+        epilog=EXIT_CODES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--version", action="version", version=f"spectralgrad {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    def common(sp, what="scene config (TOML)"):
+        sp.add_argument("config", help=what)
+        sp.add_argument(
+            "--set",
+            action="append",
+            default=[],
+            metavar="KEY=VALUE",
+            help="override a config value by its dotted path; VALUE is TOML",
+        )
+        sp.add_argument("--quiet", action="store_true", help="no progress output")
+
+    def size(sp):
+        sp.add_argument("--width", type=int, help="image width (overrides render.width)")
+        sp.add_argument("--height", type=int, help="image height (overrides render.height)")
+
+    r = sub.add_parser("render", help="render a scene to PNG, EXR or NPY")
+    common(r)
+    r.add_argument("-o", "--output", required=True, help="output image (.png, .exr, .npy)")
+    size(r)
+    r.add_argument(
+        "--spectral",
+        action="store_true",
+        help="write per-bin spectral radiance to .exr or .npy (sets output.spectral)",
+    )
+    i = sub.add_parser("info", help="print a scene's structure and which passes run")
+    common(i)
+    size(i)
+    t = sub.add_parser("trace", help="write every beam ray's path (events) to JSON")
+    common(t)
+    t.add_argument("-o", "--output", required=True, help="output file (.json)")
+    a = sub.add_parser(
+        "aim",
+        help="print the position/target that send a beam through a prism at minimum deviation",
+    )
+    common(a)
+    a.add_argument("--beam", required=True, help="the beam to aim (a [beams.NAME] table)")
+    a.add_argument("--object", required=True, help="the glass prism to aim it at")
+    a.add_argument("--wavelength", type=float, default=550.0, help="nm (default 550)")
+    f = sub.add_parser(
+        "fit",
+        help="fit free scene parameters to target images (exit 3 if the solver did not "
+        "converge, 130 if interrupted; both still write their best result)",
+    )
+    common(f, "fit config (TOML; names its scene config, see configs/fit_*.toml)")
+    f.add_argument("-o", "--output", required=True, help="output directory (result.json, fit.png)")
+    f.add_argument("--solver", help="override the fit config's solver.name")
+    f.add_argument("--max-steps", type=int, help="override the fit config's solver.max_steps")
+    v = sub.add_parser("view", help="serve the scene to a browser: orbit, zoom, parameter panel")
+    common(v)
+    v.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to listen on (default 127.0.0.1, this machine only; 0.0.0.0 serves "
+        "every network the machine is on, to anyone who can reach it)",
+    )
+    v.add_argument(
+        "--port", type=int, default=8080, help="port (default 8080; the next free one if taken)"
+    )
+    v.add_argument("--out", default="out/view", help="where the save button writes (out/view)")
+    return p
+
+
+def _overrides(args) -> list:
+    from spectralgrad.scene.load import parse_assignment
+
+    out = [parse_assignment(text) for text in args.set]
+    for key in ("width", "height"):
+        value = getattr(args, key, None)
+        if value is not None:
+            out.append((f"render.{key}", value))
+    return out
+
+
+def _render(args) -> int:
+    from spectralgrad.cli.progress import Progress
+    from spectralgrad.io import images as io
+    from spectralgrad.passes.compose import render
+    from spectralgrad.scene.diagnostics import check_scene
+    from spectralgrad.scene.load import check_memory, load_scene
+
+    progress = Progress(args.quiet)
+    overrides = _overrides(args)
+    if args.spectral:
+        out = io.check_spectral_path(args.output)
+        overrides.append(("output.spectral", True))
+    else:
+        out = io.check_output_path(args.output)
+    with progress.step(f"loading {args.config}"):
+        scene = load_scene(args.config, overrides)
+        check_memory(scene.structure)
+    spectral = scene.config["output"]["spectral"]
+    if spectral:
+        io.check_spectral_path(out)
+    with progress.step("checking for light lost silently"):
+        check_scene(scene)
+    with progress.step("rendering (compiles on first use)"):
+        image = render(scene)
+        image.block_until_ready()
+    interrupt.hold()  # from here an interrupt stops the write at its last check
+    with progress.step(f"writing {out}"):
+        if spectral:
+            io.write_spectral_image(out, image, scene.structure.grid.centres)
+        else:
+            io.write_image(out, image)
+    return 0
+
+
+def _info(args) -> int:
+    import warnings
+
+    from spectralgrad.scene.diagnostics import SceneWarning, check_scene
+    from spectralgrad.scene.load import describe, load_scene
+
+    with warnings.catch_warnings():  # listed below instead
+        warnings.simplefilter("ignore", SceneWarning)
+        scene = load_scene(args.config, _overrides(args))
+        found = check_scene(scene, warn=False)
+    text = describe(scene)
+    text += "\nwarnings:" + (
+        "".join(f"\n  {message}" for _, message in found) if found else " none"
+    )
+    interrupt.check()
+    print(text)
+    sys.stdout.flush()  # a closed pipe shows here, inside main's handlers
+    return 0
+
+
+def _trace(args) -> int:
+    from spectralgrad.cli.progress import Progress
+    from spectralgrad.io import images as io
+    from spectralgrad.passes.paths import trace_paths, write_paths
+    from spectralgrad.scene.load import check_memory, load_scene
+
+    progress = Progress(args.quiet)
+    out = io.check_output_path(args.output, formats=(".json",))
+    with progress.step(f"loading {args.config}"):
+        scene = load_scene(args.config, _overrides(args))
+        check_memory(scene.structure)
+    if not scene.structure.optics.beam_names:
+        raise ConfigError("beams", "the scene has no beam source to trace")
+    with progress.step("tracing beams"):
+        paths = trace_paths(scene)
+    interrupt.hold()
+    with progress.step(f"writing {out} ({len(paths['paths'])} paths)"):
+        try:
+            write_paths(out, paths)
+        except OSError as e:
+            raise ConfigError(str(out), f"cannot write: {e.strerror or e}") from None
+    return 0
+
+
+def _aim(args) -> int:
+    from spectralgrad.scene.aim import aim_lines
+    from spectralgrad.scene.load import load_scene
+
+    scene = load_scene(args.config, _overrides(args))
+    print(aim_lines(scene, args.beam, args.object, args.wavelength))
+    return 0
+
+
+def _fit(args) -> int:
+    from spectralgrad.cli.fit import run_fit
+
+    return run_fit(args, _overrides(args))
+
+
+def _view(args) -> int:
+    from spectralgrad.scene.load import load_scene
+    from spectralgrad.viewer import view
+
+    if not 0 <= args.port <= 65535:
+        raise ConfigError("--port", "must be in 0..65535", args.port)
+    scene = load_scene(args.config, _overrides(args))
+    view(scene, args.host, args.port, out_dir=args.out, log=lambda m: print(m, flush=True))
+    return 0
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    restore = interrupt.install()
+    try:
+        return _run(args)
+    finally:
+        restore()
+
+
+def _run(args) -> int:
+    import warnings
+
+    from spectralgrad.cli.xla_cache import enable_compilation_cache
+    from spectralgrad.scene.diagnostics import show_one_line
+
+    warnings.showwarning = show_one_line  # a SceneWarning is one line on stderr
+    try:
+        enable_compilation_cache()
+        if args.command == "render":
+            return _render(args)
+        if args.command == "trace":
+            return _trace(args)
+        if args.command == "fit":
+            return _fit(args)
+        if args.command == "view":
+            return _view(args)
+        if args.command == "aim":
+            return _aim(args)
+        return _info(args)
+    except ConfigError as e:
+        print(f"spectralgrad: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("spectralgrad: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        # The reader went away (`spectralgrad info ... | head -1`): end quietly
+        # with the status of a tool killed by SIGPIPE. Standard output goes to
+        # /dev/null so that flushing it at exit does not fail again.
+        _silence_stdout()
+        return 141
+    except Exception as e:  # a bug: say so in one line unless debugging
+        if os.environ.get("SPECTRALGRAD_DEBUG"):
+            raise
+        print(
+            f"spectralgrad: internal error: {type(e).__name__}: {e} "
+            "(set SPECTRALGRAD_DEBUG=1 for a traceback)",
+            file=sys.stderr,
+        )
+        return 1
+
+
+def _silence_stdout() -> None:
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):
+        pass  # standard output is not a file descriptor (captured in-process)
+
+
+def entry() -> None:
+    """The console script: `main`, and an interrupted command ends at once.
+
+    After Ctrl-C, XLA's compiler threads may still be running; ending the
+    process here rather than through the interpreter's shutdown keeps them from
+    crashing it on the way out (seen as a segmentation fault instead of 130).
+    """
+    code = main()
+    if code == 130:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(130)
+    sys.exit(code)
+
+
+if __name__ == "__main__":
+    entry()

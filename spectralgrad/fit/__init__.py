@@ -1,0 +1,3 @@
+"""Fitting material parameters to images: the fit config, free-parameter bijections, the
+solve loop and its report.
+"""

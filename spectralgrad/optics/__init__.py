@@ -1,0 +1,1 @@
+"""Optics: dielectrics (index models, Fresnel, refraction)."""

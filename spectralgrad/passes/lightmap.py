@@ -1,0 +1,230 @@
+"""The lightmap pass: ambient and diffuse light into per-triangle textures.
+
+Every triangle owns a grid of texels over the parallelogram spanned by its edges
+(see `geometry.texture_layout`). For each texel this pass computes, per light,
+the geometric factor of Phong's diffuse term (`max(0, N.L)`, over `d^2` for a
+point light) times the light's visibility (a shadow ray), and stores the texel's
+XYZ colour: `C @ (Ka * Ia) + sum_l C @ (Kd * I_l) * factor_l`, with the spectral
+products folded beforehand (`materials.fold`). It also keeps the per-light
+visibility, which the camera pass looks up for the specular term.
+
+It depends on lights, materials and geometry, never on the camera, so moving the
+camera reuses it.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from spectralgrad.geometry.world import World, shading_normal
+from spectralgrad.rays import raycast
+
+__all__ = ["Lightmap", "light_factors", "compute_lightmap"]
+
+
+class Lightmap(NamedTuple):
+    """Lit textures.
+
+    - `xyz`: (X, C) the colour each texel reflects (ambient + diffuse, plus any
+      splatted beam light): C = 3 response channels (XYZ for CIE 1931), or one
+      per bin for spectral output (`observer.render_matrices`).
+    - `visibility`: (X, L) the fraction of each light that reaches the texel.
+    - `planar`: optional (3 + L, X) copy of both, channel-major, the colour in
+      linear sRGB (see `table`).
+    - `unshadowed`: optional (X, L) each light's diffuse factor without its
+      shadow, `max(0, N.L) * falloff`; kept with `render.pixel_shadows`.
+    - `near_edge`: optional (X,) 1 where a light's visibility differs between
+      two texels of the 4 x 4 block around the bilinear cell whose first
+      corner is this texel, else 0 (`near_edge`); kept with
+      `render.pixel_shadows`.
+    """
+
+    xyz: jax.Array
+    visibility: jax.Array
+    planar: jax.Array | None = None
+    unshadowed: jax.Array | None = None
+    near_edge: jax.Array | None = None
+
+    def table(self, xyz_to_rgb) -> jax.Array:
+        """(C + L, X): each texel's colour in the output channels (`xyz_to_rgb @
+        xyz`: linear sRGB, a camera's raw RGB, or one per bin) and its
+        `visibility`, one row per channel.
+
+        What the pinhole camera pass reads: a channel's texels are contiguous,
+        so its gathers and the arithmetic on them vectorise, and a pixel's
+        colour needs no 3 x 3 product (whose fusion with the gathers repeated
+        them for each output channel: 6 ms of the room's camera pass).
+        `renderer` stores it with the lit textures (`planar`), so camera-only
+        renders do not compute it.
+        """
+        if self.planar is not None:
+            return self.planar
+        rgb = jnp.asarray(xyz_to_rgb, self.xyz.dtype) @ self.xyz.T
+        rows = [rgb, self.visibility.T]
+        if self.unshadowed is not None:  # (C + 2L + 1, X): then `unshadowed`, `near_edge`
+            rows += [self.unshadowed.T, self.near_edge[None]]
+        return jnp.concatenate(rows, axis=0)
+
+
+def _safe_norm(v):
+    sq = jnp.sum(v * v, axis=-1)
+    ok = sq > 0
+    return jnp.where(ok, jnp.sqrt(jnp.where(ok, sq, 1)), 0)
+
+
+def light_directions(structure, params, points):
+    """Unit directions to each light, their distances and the inverse-square falloff.
+
+    **Returns:**
+
+    `(dirs (..., L, 3), dist (..., L), falloff (..., L))`; for directional
+    lights `dist` is `inf` and `falloff` is 1.
+    """
+    dirs, dist, fall = [], [], []
+    for name, kind in zip(structure.light_names, structure.light_kinds):
+        p = params["lights"][name]
+        if kind == "point":
+            vec = p["position"] - points
+            d = _safe_norm(vec)
+            ok = d > 0
+            safe_d = jnp.where(ok, d, 1)
+            dirs.append(jnp.where(ok[..., None], vec / safe_d[..., None], 0))
+            dist.append(d)
+            fall.append(jnp.where(ok, 1 / safe_d**2, 0))
+        else:
+            w = -p["direction"]
+            w = w / _safe_norm(w)
+            dirs.append(jnp.broadcast_to(w, points.shape))
+            dist.append(jnp.full(points.shape[:-1], jnp.inf, points.dtype))
+            fall.append(jnp.ones(points.shape[:-1], points.dtype))
+    return jnp.stack(dirs, -2), jnp.stack(dist, -1), jnp.stack(fall, -1)
+
+
+def light_factors(
+    structure, params, world: World, tri_index, points, normals, tri_material=None, clusters=None
+):
+    """Per-light diffuse factor `max(0, N.L) * falloff * visibility` and visibility.
+
+    **Arguments:**
+
+    - `tri_index`: (R,) the triangle each point lies on (its own shadow rays skip it).
+    - `points`, `normals`: (R, 3) positions and shading normals.
+    - `tri_material`: (T,) material per triangle; needed when the scene has glass.
+
+    **Returns:**
+
+    `(factor (R, L), visibility (R, L))`.
+    """
+    dirs, dist, fall = light_directions(structure, params, points)
+    cos = jnp.maximum(jnp.einsum("rc,rlc->rl", normals, dirs), 0)
+    if structure.shadows:
+        eps = structure.ray_eps
+        occluders = world.tri
+        if structure.optics.any_dielectric:  # clear glass casts no shadow (beams do caustics)
+            glass = [m is not None for m in structure.optics.index_models]
+            clear = jnp.asarray(glass)[tri_material]
+            occluders = jnp.where(clear[:, None, None], world.tri[:, :1], world.tri)
+        # Offset along the geometric normal, to the side the light is on.
+        gn = world.normal[tri_index]
+        side = jnp.sign(jnp.einsum("rc,rlc->rl", gn, dirs))
+        vis = []
+        for l in range(structure.light_count):
+            origin = points + gn * (side[:, l, None] * eps)
+            blocked = raycast.occluded(
+                origin,
+                dirs[:, l],
+                dist[:, l] - 2 * eps,
+                occluders,
+                eps,
+                skip=tri_index,
+                clusters=clusters,
+            )
+            vis.append(jnp.where(blocked, 0.0, 1.0).astype(points.dtype))
+        visibility = jnp.stack(vis, -1)
+    else:
+        visibility = jnp.ones_like(cos)
+    return cos * fall * visibility, visibility
+
+
+def texel_positions(data, world: World):
+    """World position of every texel centre, its triangle and its (s, t)."""
+    idx = data["texel_tri"]
+    st = data["texel_st"]
+    tri = world.tri[idx]
+    s, t = st[:, 0], st[:, 1]
+    points = tri[:, 0] + s[:, None] * (tri[:, 1] - tri[:, 0]) + t[:, None] * (tri[:, 2] - tri[:, 0])
+    return idx, s, t, points
+
+
+def compute_lightmap(structure, data, params, world: World, folded) -> Lightmap:
+    """Light every texel (pure, jit-safe, chunked over texels)."""
+    idx, s, t, points = texel_positions(data, world)
+    normals = shading_normal(world, idx, s, t, structure.any_smooth)
+    if structure.any_two_sided:  # back-side texels face the other way
+        normals = jnp.where(data["texel_back"][:, None], -normals, normals)
+    material = data["tri_material"][idx]
+    n_lights = structure.light_count
+
+    def chunk(args):
+        i, p, nrm, m = args
+        xyz = folded.ambient[m]
+        if n_lights == 0:
+            return xyz, jnp.zeros((p.shape[0], 0), p.dtype)
+        factor, vis = light_factors(
+            structure, params, world, i, p, nrm, data["tri_material"], data.get("clusters")
+        )
+        xyz = xyz + jnp.einsum("rl,rlc->rc", factor, folded.diffuse[m])
+        return xyz, vis
+
+    # Under `jax.grad` a chunk is recomputed in the reverse pass rather than
+    # keeping its shadow rays' intermediates (`jax.checkpoint`; the forward
+    # computation is unchanged).
+    xyz, vis = raycast.chunked_map(
+        jax.checkpoint(chunk), (idx, points, normals, material), structure.chunk
+    )
+    if not structure.pixel_shadows:
+        return Lightmap(xyz, vis)
+    dirs, _, fall = light_directions(structure, params, points)
+    unshadowed = jnp.maximum(jnp.einsum("rc,rlc->rl", normals, dirs), 0) * fall
+    return Lightmap(xyz, vis, unshadowed=unshadowed, near_edge=near_edge(data, vis))
+
+
+def near_edge(data, visibility):
+    """(X,) per bilinear cell, named by its first corner texel `(i, j)`: 1 where
+    some light's visibility differs between two neighbouring texels of the
+    4 x 4 block `i - 1 .. i + 2`, `j - 1 .. j + 2` of its triangle's grid (no
+    gradient), else 0.
+
+    What the camera pass's `render.pixel_shadows` rule reads, one tap at a
+    ray's first texel corner: a shadow edge may cross the ray's cell, even as
+    the corner of a shadow that covers none of the cell's own four texels (a
+    shadow that stays between the texels of the block, narrower than a texel
+    in both directions, can still be missed).
+    """
+    vis = jax.lax.stop_gradient(visibility)
+    tri = data["texel_tri"]
+    rs, rt = data["res_s"][tri], data["res_t"][tri]
+    k = jnp.arange(tri.shape[0], dtype=jnp.int32)
+    # A back-side texel's grid starts at its own base (two-sided surfaces).
+    base = data["texel_base"] if "texel_base" in data else data["offset"][tri]
+    q = k - base
+    i, j = q % rs, q // rs
+    flag = jnp.zeros(tri.shape, bool)
+    for dj in (-1, 0, 1):
+        for di in (-1, 0, 1):
+            if (di, dj) == (0, 0):
+                continue
+            ok = (i + di >= 0) & (i + di < rs) & (j + dj >= 0) & (j + dj < rt)
+            other = vis[jnp.where(ok, k + dj * rs + di, k)]
+            flag = flag | (ok & jnp.any(other != vis, axis=-1))
+    # Over the cell's corners (i, j) .. (i + 1, j + 1), clamped into the grid.
+    cell = flag
+    for di, dj in ((1, 0), (0, 1), (1, 1)):
+        cell = (
+            cell
+            | flag[k + jnp.minimum(j + dj, rt - 1) * rs - j * rs + jnp.minimum(i + di, rs - 1) - i]
+        )
+    return cell.astype(visibility.dtype)

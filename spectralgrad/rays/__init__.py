@@ -1,0 +1,1 @@
+"""Ray casting: triangle intersection, the cluster hierarchy that culls it, batched casts."""

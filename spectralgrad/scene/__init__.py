@@ -1,0 +1,3 @@
+"""Scenes: loading a config into structure, data and params; checks and warnings; aiming
+beams.
+"""
