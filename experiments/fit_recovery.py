@@ -44,7 +44,9 @@ import time
 import numpy as np
 
 from spectralgrad.errors import ConfigError
-from spectralgrad.fit import solve as fitting
+from spectralgrad.fit import spec as fitting
+from spectralgrad.fit.config import load_fit_config
+from spectralgrad.fit.layout import resolve_free, set_free
 from spectralgrad.scene.load import parse_assignment
 
 
@@ -59,13 +61,13 @@ def parse_stages(text: str) -> list[fitting.Stage]:
         else:
             stages.append(fitting.Stage(kind))
     for i, st in enumerate(stages):
-        fitting._check_stage(st, f"--stages[{i}]")
+        fitting.check_stage(st, f"--stages[{i}]")
     return stages
 
 
 def draw_initial(spec: fitting.FitSpec, rng) -> dict[str, object]:
     """Uniform initial values inside every free parameter's bounds."""
-    layout = fitting._resolve_free(spec.free, [t.scene or spec.scene for t in spec.targets])
+    layout = resolve_free(spec.free, [t.scene or spec.scene for t in spec.targets])
     if not (np.all(np.isfinite(layout.low)) and np.all(np.isfinite(layout.high))):
         bad = [
             s.name
@@ -87,7 +89,7 @@ def draw_initial(spec: fitting.FitSpec, rng) -> dict[str, object]:
 
 def draw_truth(spec: fitting.FitSpec, seed: int) -> dict[str, object]:
     """Truths drawn uniformly within the middle half of every free parameter's bounds."""
-    layout = fitting._resolve_free(spec.free, [t.scene or spec.scene for t in spec.targets])
+    layout = resolve_free(spec.free, [t.scene or spec.scene for t in spec.targets])
     lo, hi = layout.low, layout.high
     if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
         raise ConfigError("--truth-seed", "every free parameter needs finite bounds")
@@ -128,12 +130,12 @@ def rendered_targets(fit_spec: fitting.FitSpec, target_spec: fitting.FitSpec) ->
     from spectralgrad.passes.compose import render_uncached
 
     scenes = [t.scene or target_spec.scene for t in target_spec.targets]
-    layout = fitting._resolve_free(target_spec.free, scenes)
+    layout = resolve_free(target_spec.free, scenes)
     targets = []
     for fit_target, target, scene in zip(fit_spec.targets, target_spec.targets, scenes):
         if target.image is not None:
             raise ConfigError(f"target '{target.name}'", "--target-set needs synthetic targets")
-        params = fitting._set_free(scene.params, layout.slots, jnp.asarray(layout.truth))
+        params = set_free(scene.params, layout.slots, jnp.asarray(layout.truth))
         image = np.asarray(render_uncached(scene, params), np.float64)
         targets.append(dataclasses.replace(fit_target, image=image))
     return dataclasses.replace(fit_spec, targets=targets)
@@ -278,7 +280,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     try:
         overrides = [parse_assignment(s) for s in args.set]
-        spec = fitting.load_fit_config(args.config, overrides)
+        spec = load_fit_config(args.config, overrides)
         if args.noise is not None:
             spec.noise = fitting.Noise(relative=args.noise, seed=args.seed)
         truth = draw_truth(spec, args.truth_seed) if args.truth_seed is not None else {}
@@ -294,7 +296,7 @@ def main(argv=None) -> int:
         if args.target_set:
             if spec.noise is not None:
                 raise ConfigError("--target-set", "noise is added only to synthetic targets")
-            target_spec = fitting.load_fit_config(
+            target_spec = load_fit_config(
                 target_config(args.config, [parse_assignment(s) for s in args.target_set]),
                 overrides,
             )

@@ -23,15 +23,15 @@ import importlib
 # callback, in which an interrupt would otherwise be lost.
 _PUBLIC = {
     "ConfigError": "errors",
-    "FitResult": "fit.solve",
-    "FitSpec": "fit.solve",
-    "Free": "fit.solve",
-    "Noise": "fit.solve",
-    "Stage": "fit.solve",
-    "Target": "fit.solve",
+    "FitResult": "fit.result",
+    "FitSpec": "fit.spec",
+    "Free": "fit.spec",
+    "Noise": "fit.spec",
+    "Stage": "fit.spec",
+    "Target": "fit.spec",
     "fit": "fit.solve",
-    "load_fit_config": "fit.solve",
-    "write_report": "fit.solve",
+    "load_fit_config": "fit.config",
+    "write_report": "fit.report",
     "light_scene": "passes.compose",
     "lightmap_pass": "passes.compose",
     "make_renderer": "passes.compose",
@@ -48,6 +48,15 @@ _PUBLIC = {
     "trace_paths": "passes.paths",
     "view": "viewer",
 }
+
+
+# `fit` names both the subpackage and the public function. Importing a package
+# binds it as an attribute of its parent, which would hide the function behind
+# `__getattr__`; the subpackage (its `__init__` imports nothing) is imported
+# here once and that binding removed, so `spectralgrad.fit` is the function
+# whatever is imported later.
+importlib.import_module(".fit", __name__)
+del globals()["fit"]
 
 
 def __getattr__(name):

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import spectralgrad as sg
-from spectralgrad.fit import solve as fitting
+from spectralgrad.fit import solve
 from spectralgrad.geometry.world import build_world
 from spectralgrad.optics import dielectric
 from spectralgrad.passes import beams
@@ -210,7 +210,7 @@ def test_a_fit_of_beam_spectrum_data_traces_every_bin(tmp_path, monkeypatch, pat
         seen.extend(s.structure.optics.beam_bins for s in scenes)
         raise _Stop
 
-    monkeypatch.setattr(fitting, "_groups", groups)
+    monkeypatch.setattr(solve, "group_targets", groups)
     target = sg.Target(image=np.zeros((16, 24, 3)))
     with pytest.raises(_Stop):
         # A free value must start inside its bounds (0, inf): every bin lit.

@@ -22,7 +22,9 @@ from PIL import Image
 import spectralgrad as sg
 from spectralgrad.cli import main as cli
 from spectralgrad.fit import bijections as transforms
-from spectralgrad.fit import solve as fitting
+from spectralgrad.fit import residuals, steps, uncertainty
+from spectralgrad.fit.layout import resolve_free, set_free
+from spectralgrad.fit.targets import read_target_image
 from spectralgrad.io import images as sgio
 from spectralgrad.spectra import observer
 
@@ -36,13 +38,13 @@ def _scene():
     return sg.load_scene(DATA / "tiny_scene.toml")
 
 
-PAPER_FREE = fitting.Free(PAPER, initial=0.4, bounds=(0.0, 1.0))
+PAPER_FREE = sg.Free(PAPER, initial=0.4, bounds=(0.0, 1.0))
 
 
 def _free(center=530.0, paper=0.4):
     return [
-        fitting.Free(CENTER, initial=center, bounds=(480.0, 640.0), tolerance=0.01),
-        fitting.Free(PAPER, initial=paper, bounds=(0.0, 1.0), tolerance=1e-4),
+        sg.Free(CENTER, initial=center, bounds=(480.0, 640.0), tolerance=0.01),
+        sg.Free(PAPER, initial=paper, bounds=(0.0, 1.0), tolerance=1e-4),
     ]
 
 
@@ -77,15 +79,15 @@ def test_domains_follow_parameter_paths():
 
 def test_residual_stages_are_the_documented_linear_maps():
     img = jnp.asarray(np.random.default_rng(0).normal(size=(2, 5, 7, 3)))
-    np.testing.assert_array_equal(fitting.apply_stage(fitting.Stage(), img), img)
-    cx = fitting.apply_stage(fitting.Stage("cumsum", axis="x"), img).reshape(2, 5, 7, 3)
+    np.testing.assert_array_equal(residuals.apply_stage(sg.Stage(), img), img)
+    cx = residuals.apply_stage(sg.Stage("cumsum", axis="x"), img).reshape(2, 5, 7, 3)
     np.testing.assert_allclose(cx[:, :, -1], img.sum(axis=2) / 7)
-    both = fitting.apply_stage(fitting.Stage("cumsum", axis="both"), img)
+    both = residuals.apply_stage(sg.Stage("cumsum", axis="both"), img)
     assert both.shape == (2, 2 * 5 * 7 * 3)
-    xy = fitting.apply_stage(fitting.Stage("cumsum", axis="xy"), img).reshape(2, 5, 7, 3)
+    xy = residuals.apply_stage(sg.Stage("cumsum", axis="xy"), img).reshape(2, 5, 7, 3)
     np.testing.assert_allclose(xy[:, -1, -1], img.sum(axis=(1, 2)) / 35)
     np.testing.assert_allclose(xy[:, 1, 2], img[:, :2, :3].sum(axis=(1, 2)) / 35)
-    blurred = fitting.apply_stage(fitting.Stage("blur", sigma=1.5), jnp.ones((1, 5, 7, 3)))
+    blurred = residuals.apply_stage(sg.Stage("blur", sigma=1.5), jnp.ones((1, 5, 7, 3)))
     np.testing.assert_allclose(blurred, 1.0)  # rows of the blur sum to one
 
 
@@ -94,7 +96,7 @@ def test_residual_stages_are_the_documented_linear_maps():
 
 def test_fit_recovers_the_truth_and_does_not_recompile():
     scene = _scene()
-    res = fitting.fit(scene, None, _free())
+    res = sg.fit(scene, None, _free())
     assert res.converged and res.result == "successful" and res.within_tolerance
     np.testing.assert_allclose(res.values[CENTER], [560.0], atol=1e-8)
     np.testing.assert_allclose(res.values[PAPER], 0.6, atol=1e-10)
@@ -106,19 +108,19 @@ def test_fit_recovers_the_truth_and_does_not_recompile():
     assert set(res.images["synthetic"]) == {"target", "initial", "fitted"}
     # Noiseless: the Gauss-Newton standard errors vanish.
     assert res.uncertainty[PAPER] < 1e-10
-    size = fitting._step_state._cached._cache_size()
+    size = steps.step_state._cached._cache_size()
     # Another start of the same problem reuses the compiled step.
-    again = fitting.fit(scene, None, _free(center=620.0, paper=0.9))
+    again = sg.fit(scene, None, _free(center=620.0, paper=0.9))
     assert again.converged and again.within_tolerance and again.steps > 2
-    assert fitting._step_state._cached._cache_size() == size
+    assert steps.step_state._cached._cache_size() == size
     json.dumps(again.to_json(), allow_nan=False)
 
 
 def test_noise_is_seeded_and_the_uncertainty_covers_the_error():
     scene = _scene()
-    noise = fitting.Noise(relative=0.01, seed=3)
-    a = fitting.fit(scene, None, _free(), noise=noise)
-    b = fitting.fit(scene, None, _free(), noise=noise)
+    noise = sg.Noise(relative=0.01, seed=3)
+    a = sg.fit(scene, None, _free(), noise=noise)
+    b = sg.fit(scene, None, _free(), noise=noise)
     assert a.values == b.values
     assert a.converged
     for name in (CENTER, PAPER):
@@ -131,23 +133,23 @@ def test_noise_is_seeded_and_the_uncertainty_covers_the_error():
 
 def test_the_uncertainty_read_from_the_solver_state_equals_a_fresh_jacobian(monkeypatch):
     scene = _scene()
-    noise = fitting.Noise(relative=0.01, seed=3)
+    noise = sg.Noise(relative=0.01, seed=3)
     calls = []
-    real = fitting._state_jacobian
+    real = uncertainty.state_jacobian
 
     def spy(*a):
         calls.append(1)
         return real(*a)
 
-    monkeypatch.setattr(fitting, "_state_jacobian", spy)
-    held = fitting.fit(scene, None, _free(), noise=noise)
+    monkeypatch.setattr(uncertainty, "state_jacobian", spy)
+    held = sg.fit(scene, None, _free(), noise=noise)
     assert calls
     # An all-zero held Jacobian (a state that accepted no step) falls back to
     # differentiating the renderer at the fitted point.
     monkeypatch.setattr(
-        fitting, "_state_jacobian", lambda *a: tuple(jnp.zeros_like(v) for v in real(*a))
+        uncertainty, "state_jacobian", lambda *a: tuple(jnp.zeros_like(v) for v in real(*a))
     )
-    fresh = fitting.fit(scene, None, _free(), noise=noise)
+    fresh = sg.fit(scene, None, _free(), noise=noise)
     assert held.values == fresh.values
     for name in (CENTER, PAPER):
         np.testing.assert_allclose(held.uncertainty[name], fresh.uncertainty[name], rtol=1e-3)
@@ -161,18 +163,18 @@ def test_image_targets_and_a_second_scene_variant():
     truth = sg.replace(scene.params, PAPER, 0.55)
     image = np.asarray(sg.render(scene, truth))
     targets = [
-        fitting.Target(image=image, name="photo"),
-        fitting.Target(scene=dim, name="dim", weight=2.0),
+        sg.Target(image=image, name="photo"),
+        sg.Target(scene=dim, name="dim", weight=2.0),
     ]
-    free = [fitting.Free(PAPER, initial=0.3, truth=0.55)]
-    res = fitting.fit(scene, targets, free)
+    free = [sg.Free(PAPER, initial=0.3, truth=0.55)]
+    res = sg.fit(scene, targets, free)
     assert res.converged
     assert res.values[PAPER] == pytest.approx(0.55, abs=1e-9)
     assert res.targets == ["photo", "dim"]
 
 
 def test_not_converging_reports_why_and_keeps_the_best_point():
-    res = fitting.fit(_scene(), None, _free(), max_steps=3)
+    res = sg.fit(_scene(), None, _free(), max_steps=3)
     assert not res.converged
     assert res.result == "nonlinear_max_steps_reached"
     assert "maximum number of steps" in res.message
@@ -184,7 +186,7 @@ def test_not_converging_reports_why_and_keeps_the_best_point():
 def test_a_fit_at_its_loss_floor_stops_as_converged_though_the_cauchy_test_never_passes():
     # Zero tolerances: optimistix's own test can never pass. The stall test ends
     # the stage once `patience` steps in a row fail to lower the loss by `ftol`.
-    res = fitting.fit(_scene(), None, _free(), rtol=0.0, atol=0.0, max_steps=200, patience=4)
+    res = sg.fit(_scene(), None, _free(), rtol=0.0, atol=0.0, max_steps=200, patience=4)
     assert res.converged and res.result == "successful"
     assert "fell by less than" in res.message
     assert res.steps < 200
@@ -193,7 +195,7 @@ def test_a_fit_at_its_loss_floor_stops_as_converged_though_the_cauchy_test_never
     best_before = min(res.loss_history[:-4])
     assert min(res.loss_history[-4:]) >= best_before * (1 - 1e-4)
     with pytest.raises(sg.ConfigError, match="patience"):
-        fitting.fit(_scene(), None, _free(), patience=0)
+        sg.fit(_scene(), None, _free(), patience=0)
 
 
 def test_an_interrupt_returns_what_the_fit_has():
@@ -204,7 +206,7 @@ def test_an_interrupt_returns_what_the_fit_has():
         if info["step"] == 2:
             raise KeyboardInterrupt
 
-    res = fitting.fit(_scene(), None, _free(), callback=stop)
+    res = sg.fit(_scene(), None, _free(), callback=stop)
     assert res.interrupted and not res.converged and res.result == "interrupted"
     assert res.steps == 2 and len(seen) == 2
     assert res.values[PAPER] == seen[-1]["values"][PAPER]
@@ -212,8 +214,8 @@ def test_an_interrupt_returns_what_the_fit_has():
 
 def test_staged_fit_cumsum_then_pixel():
     """A cumulative-sum stage first, then plain pixels from where it ended."""
-    stages = [fitting.Stage("cumsum", axis="x"), fitting.Stage("pixel")]
-    res = fitting.fit(_scene(), None, _free(center=630.0, paper=0.2), stages=stages)
+    stages = [sg.Stage("cumsum", axis="x"), sg.Stage("pixel")]
+    res = sg.fit(_scene(), None, _free(center=630.0, paper=0.2), stages=stages)
     assert [s["residual"] for s in res.stages] == ["cumsum x", "pixel"]
     assert res.converged and all(s["steps"] > 0 for s in res.stages)
     assert res.stage_history[0] == 0 and res.stage_history[-1] == 1
@@ -223,12 +225,12 @@ def test_staged_fit_cumsum_then_pixel():
 
 def test_element_paths_set_one_element():
     scene = _scene()
-    layout = fitting._resolve_free(
-        [fitting.Free("lights.lamp.position[1]", initial=2.0, bounds=(0.5, 6.0)), PAPER_FREE],
+    layout = resolve_free(
+        [sg.Free("lights.lamp.position[1]", initial=2.0, bounds=(0.5, 6.0)), PAPER_FREE],
         [scene],
     )
     assert layout.truth.tolist() == [3.0, 0.6]  # the scene's values
-    params = fitting._set_free(scene.params, layout.slots, jnp.asarray([2.5, 0.3]))
+    params = set_free(scene.params, layout.slots, jnp.asarray([2.5, 0.3]))
     np.testing.assert_array_equal(
         np.asarray(sg.get_by_path(params, "lights.lamp.position")), [1.0, 2.5, -0.5]
     )
@@ -238,7 +240,7 @@ def test_element_paths_set_one_element():
 @pytest.mark.slow
 @pytest.mark.parametrize("solver", ["gauss_newton", "dogleg", "bfgs"])
 def test_every_solver_recovers_a_nearby_truth(solver):
-    res = fitting.fit(_scene(), None, _free(center=550.0, paper=0.55), solver=solver)
+    res = sg.fit(_scene(), None, _free(center=550.0, paper=0.55), solver=solver)
     assert res.converged, res.message
     assert abs(res.values[CENTER][0] - 560.0) < 0.01
     assert abs(res.values[PAPER] - 0.6) < 1e-4
@@ -248,7 +250,7 @@ def test_every_solver_recovers_a_nearby_truth(solver):
 def test_float32_scene_with_x64_enabled_fits():
     """optimistix 0.1.0 rejects float32 starts under x64: the fit solves in float64."""
     scene = sg.load_scene(DATA / "tiny_scene.toml", [("render.precision", "float32")])
-    res = fitting.fit(scene, None, _free())
+    res = sg.fit(scene, None, _free())
     assert res.converged
     assert abs(res.values[CENTER][0] - 560.0) < 0.01
 
@@ -260,33 +262,33 @@ def test_float32_scene_with_x64_enabled_fits():
     "free, match",
     [
         (
-            [fitting.Free("lights.lamp.postion")],
+            [sg.Free("lights.lamp.postion")],
             "lights.lamp.postion: no such parameter; did you mean 'position'",
         ),
-        ([fitting.Free(PAPER, bounds=(0.8, 0.2))], "bounds are empty"),
+        ([sg.Free(PAPER, bounds=(0.8, 0.2))], "bounds are empty"),
         (
-            [fitting.Free(PAPER, initial=1.5, bounds=(0.0, 1.0))],
+            [sg.Free(PAPER, initial=1.5, bounds=(0.0, 1.0))],
             "initial value is outside its bounds",
         ),
-        ([fitting.Free(PAPER, initial=0.0, bounds=(0.0, 1.0))], "strictly inside"),
-        ([fitting.Free(PAPER, bounds=(-1.0, 1.0))], r"leave the physical range \[0, 1\]"),
-        ([fitting.Free("lights.lamp")], "is a group of parameters"),
-        ([fitting.Free("lights.lamp.position[5]")], "index out of range"),
+        ([sg.Free(PAPER, initial=0.0, bounds=(0.0, 1.0))], "strictly inside"),
+        ([sg.Free(PAPER, bounds=(-1.0, 1.0))], r"leave the physical range \[0, 1\]"),
+        ([sg.Free("lights.lamp")], "is a group of parameters"),
+        ([sg.Free("lights.lamp.position[5]")], "index out of range"),
     ],
 )
 def test_bad_free_parameters_raise_config_errors(free, match):
     with pytest.raises(sg.ConfigError, match=match):
-        fitting.fit(_scene(), None, free)
+        sg.fit(_scene(), None, free)
 
 
 def test_bad_targets_raise_config_errors():
     scene = _scene()
     with pytest.raises(sg.ConfigError, match="is 8x8 but its scene renders 16x16"):
-        fitting.fit(scene, [fitting.Target(image=np.zeros((8, 8, 3)))], [PAPER])
+        sg.fit(scene, [sg.Target(image=np.zeros((8, 8, 3)))], [PAPER])
     nan = np.zeros((16, 16, 3))
     nan[3, 4, 1] = np.nan
     with pytest.raises(sg.ConfigError, match="1 NaN or infinite values"):
-        fitting.fit(scene, [fitting.Target(image=nan)], [PAPER])
+        sg.fit(scene, [sg.Target(image=nan)], [PAPER])
 
 
 # --------------------------------------------------------------------------- files and CLI
@@ -318,15 +320,15 @@ def _fit_config(tmp_path, extra="", targets='[[targets]]\nname = "lamp"\n', free
 def test_target_images_are_read_from_npy_png_and_exr(tmp_path):
     rgb = np.random.default_rng(0).uniform(0.0, 1.0, (4, 5, 3))
     np.save(tmp_path / "t.npy", rgb)
-    np.testing.assert_array_equal(fitting.read_target_image(tmp_path / "t.npy", "x"), rgb)
+    np.testing.assert_array_equal(read_target_image(tmp_path / "t.npy", "x"), rgb)
     Image.fromarray(observer.to_uint8(rgb), "RGB").save(tmp_path / "t.png")
-    png = fitting.read_target_image(tmp_path / "t.png", "x")
+    png = read_target_image(tmp_path / "t.png", "x")
     np.testing.assert_allclose(png, rgb, atol=0.01)  # decoded from 8-bit sRGB
     sgio.write_image(tmp_path / "t.exr", rgb)
-    exr = fitting.read_target_image(tmp_path / "t.exr", "x")
+    exr = read_target_image(tmp_path / "t.exr", "x")
     np.testing.assert_allclose(exr, rgb, rtol=1e-6)
     with pytest.raises(sg.ConfigError, match="no such image file"):
-        fitting.read_target_image(tmp_path / "missing.npy", "targets[0].image")
+        read_target_image(tmp_path / "missing.npy", "targets[0].image")
 
 
 @pytest.mark.parametrize(

@@ -8,7 +8,7 @@ import pathlib
 
 import pytest
 
-from spectralgrad.fit import solve as fitting
+from spectralgrad.fit.config import load_fit_config
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 CONFIG = REPO / "configs" / "fit_dispersion.toml"
@@ -25,7 +25,7 @@ def _recovery():
 
 @pytest.mark.expensive
 def test_dispersion_fit_recovers_the_glass_from_near_starts():
-    spec = fitting.load_fit_config(
+    spec = load_fit_config(
         CONFIG, [("render.width", 32), ("render.height", 32), ("beams.sun.rays", 32)]
     )
     # Starts drawn within 4 % of the coefficient and 0.3 % of the base index.

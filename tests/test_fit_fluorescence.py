@@ -7,7 +7,7 @@ import pathlib
 
 import pytest
 
-from spectralgrad.fit import solve as fitting
+from spectralgrad.fit.config import load_fit_config
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 CONFIG = REPO / "configs" / "fit_fluorescence.toml"
@@ -16,7 +16,7 @@ P = "materials.patch.fluorescence."
 
 def _spec():
     # Small images keep it quick: the patch's glow, not its pixels, carries the fit.
-    return fitting.load_fit_config(CONFIG, [("render.width", 16), ("render.height", 16)])
+    return load_fit_config(CONFIG, [("render.width", 16), ("render.height", 16)])
 
 
 def test_config_has_several_lamps_and_bounds_on_every_free_parameter():

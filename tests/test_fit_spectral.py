@@ -10,7 +10,7 @@ import pytest
 
 import spectralgrad as sg
 from spectralgrad.cli.main import main
-from spectralgrad.fit import solve as fitting
+from spectralgrad.fit.config import load_fit_config
 from spectralgrad.io import images as sgio
 from spectralgrad.passes.compose import render_uncached
 
@@ -69,7 +69,7 @@ def test_fit_against_a_spectral_exr_recovers_the_truth(tmp_path):
     scene, image = _truth_render(SMALL + [("output.spectral", True)])
     assert image.shape == (8, 8, 8)
     sgio.write_spectral_image(tmp_path / "t.exr", image, scene.structure.grid.centres)
-    spec = fitting.load_fit_config(_fit_config(tmp_path, 'image = "t.exr"'))
+    spec = load_fit_config(_fit_config(tmp_path, 'image = "t.exr"'))
     assert spec.targets[0].scene.config["output"]["spectral"]  # compared bin by bin
     result = _check_recovered(spec)
     assert result.images["target 0"]["target"].shape == (8, 8, 3)  # shown in sRGB
@@ -82,7 +82,7 @@ def test_fit_against_a_raw_camera_image_recovers_the_truth(tmp_path):
     np.save(tmp_path / "raw.npy", raw)
     target = f'image = "raw.npy"\nset = {{ camera = {{ response = "{NIKON}" }} }}'
     config = _fit_config(tmp_path, target, FREE_BOTH, small=False)
-    _check_recovered(fitting.load_fit_config(config), paper=0.55)
+    _check_recovered(load_fit_config(config), paper=0.55)
 
 
 def test_spectral_targets_on_other_bins_or_channels_fail_naming_the_file(tmp_path, capsys):
@@ -98,11 +98,11 @@ def test_spectral_targets_on_other_bins_or_channels_fail_naming_the_file(tmp_pat
     assert not out.exists() or not any(out.iterdir())
     np.save(tmp_path / "five.npy", np.zeros((8, 8, 5)))
     with pytest.raises(sg.ConfigError, match="five.npy has 5 channels"):
-        fitting.load_fit_config(_fit_config(tmp_path, 'image = "five.npy"'))
+        load_fit_config(_fit_config(tmp_path, 'image = "five.npy"'))
     np.save(tmp_path / "rgb.npy", np.zeros((8, 8, 3)))
     target = 'image = "rgb.npy"\nset = { output = { spectral = true } }'
     with pytest.raises(sg.ConfigError, match="rgb.npy is not a spectral image"):
-        fitting.load_fit_config(_fit_config(tmp_path, target))
+        load_fit_config(_fit_config(tmp_path, target))
     target = 'image = "rgb.npy"\nset = { camera = { response = "Nikon" } }'
     with pytest.raises(sg.ConfigError, match="camera.response: unknown camera response"):
-        fitting.load_fit_config(_fit_config(tmp_path, target))
+        load_fit_config(_fit_config(tmp_path, target))

@@ -9,12 +9,18 @@ import math
 import pathlib
 import sys
 import time
+from typing import TYPE_CHECKING
 
 from spectralgrad.cli import interrupt
 from spectralgrad.cli.progress import Progress
 from spectralgrad.errors import ConfigError
-from spectralgrad.fit import solve as fitting
+from spectralgrad.fit.config import load_fit_config
+from spectralgrad.fit.report import write_json, write_report
+from spectralgrad.fit.spec import SOLVERS
 from spectralgrad.io import images as io
+
+if TYPE_CHECKING:
+    from spectralgrad.fit.result import FitResult
 
 __all__ = ["run_fit", "summary"]
 
@@ -82,7 +88,7 @@ class _Reporter:
         if now - self.last >= self.every:
             self.last = now
             loss = info["loss"]
-            fitting.write_json(
+            write_json(
                 self.out / "result.json",
                 {
                     "status": "running",
@@ -100,7 +106,7 @@ class _Reporter:
             self.progress.stream.flush()
 
 
-def summary(result: fitting.FitResult) -> str:
+def summary(result: FitResult) -> str:
     """A few lines a person reads after a fit."""
     lines = []
     for name in result.parameters:
@@ -131,13 +137,11 @@ def run_fit(args, overrides) -> int:
     progress = Progress(args.quiet)
     out = _check_output_dir(args.output)
     with progress.step(f"loading {args.config}"):
-        spec = fitting.load_fit_config(args.config, overrides)
+        spec = load_fit_config(args.config, overrides)
     kw = {}
     if args.solver is not None:
-        if args.solver not in fitting.SOLVERS:
-            raise ConfigError(
-                "--solver", f"expected one of {', '.join(fitting.SOLVERS)}", args.solver
-            )
+        if args.solver not in SOLVERS:
+            raise ConfigError("--solver", f"expected one of {', '.join(SOLVERS)}", args.solver)
         kw["solver"] = args.solver
     if args.max_steps is not None:
         if args.max_steps < 1:
@@ -158,7 +162,7 @@ def run_fit(args, overrides) -> int:
     # An interrupt that was swallowed (see interrupt.py) still ends the fit as one.
     interrupted = interrupt.acknowledge() or result.interrupted
     with progress.step(f"writing {out / 'result.json'} and fit.png"):
-        fitting.write_report(result, out)
+        write_report(result, out)
     if not args.quiet:
         print(summary(result))
     if interrupted:
