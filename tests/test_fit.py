@@ -21,9 +21,11 @@ from PIL import Image
 
 import spectralgrad as sg
 from spectralgrad.cli import main as cli
+from spectralgrad.config import schema
 from spectralgrad.fit import bijections as transforms
 from spectralgrad.fit import residuals, steps, uncertainty
 from spectralgrad.fit.layout import resolve_free, set_free
+from spectralgrad.fit.report import draw_report, report_figure
 from spectralgrad.fit.targets import read_target_image
 from spectralgrad.io import images as sgio
 from spectralgrad.spectra import observer
@@ -75,6 +77,14 @@ def test_domains_follow_parameter_paths():
     assert transforms.domain_of("lights.lamp.spectrum.width").open_low
     assert transforms.domain_of("materials.paper.fluorescence.yield").resolve(None) == (0.0, 1.0)
     assert transforms.domain_of("lights.lamp.position[1]").resolve(None) == (-np.inf, np.inf)
+    assert transforms.domain_of("ambient.spectrum.value").resolve(None) == (0.0, np.inf)
+    # Config keys are bounded by the scene config's schema, band centres by the grid.
+    centre = "materials.paper.fluorescence.emission_center"
+    assert transforms.domain_of(centre).resolve(grid) == (400.0, 700.0)
+    fov = schema.CAMERA["fov"]
+    domain = transforms.domain_of("camera.fov")
+    assert domain.resolve(None) == (fov.low, fov.high) and domain.open_low and domain.open_high
+    assert transforms.domain_of("beams.sun.power").resolve(None) == (0.0, np.inf)
 
 
 def test_residual_stages_are_the_documented_linear_maps():
@@ -221,6 +231,15 @@ def test_staged_fit_cumsum_then_pixel():
     assert res.stage_history[0] == 0 and res.stage_history[-1] == 1
     assert res.values[CENTER][0] == pytest.approx(560.0, abs=1e-6)
     assert res.values[PAPER] == pytest.approx(0.6, abs=1e-8)
+    # The report: four panels per target, and one loss axis per stage (the
+    # stages' losses are different quantities), each on a log scale.
+    fig = report_figure(res)
+    panels, losses = fig.axes[:4], fig.axes[4:]
+    assert [ax.get_title() for ax in panels[:1]] == ["synthetic: target"]
+    assert [ax.get_title() for ax in losses] == ["stage 1: cumsum x", "stage 2: pixel"]
+    assert all(ax.get_yscale() == "log" for ax in losses)
+    image = draw_report(res)
+    assert image.dtype == np.uint8 and image.shape[2] == 3 and image.shape[1] > 4 * 16
 
 
 def test_element_paths_set_one_element():

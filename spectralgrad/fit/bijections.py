@@ -15,12 +15,13 @@ and differentiable everywhere; the bounds, scales and kinds are arrays, so
 changing them (another random start) never recompiles a solver step.
 
 `Domain` holds the physical limits of one kind of parameter (widths positive,
-reflectances in [0, 1]); `domain_of` finds it from a dotted parameter path.
+reflectances in [0, 1]); `domain_of` finds it from a dotted parameter path:
+the scene config's schema bounds every config key, a spectrum's parameters
+have their kind's limits.
 """
 
 from __future__ import annotations
 
-import fnmatch
 from dataclasses import dataclass
 
 import equinox as eqx
@@ -28,9 +29,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from spectralgrad.config import schema
+
 __all__ = [
     "Domain",
-    "DOMAINS",
     "domain_of",
     "Transform",
     "make_transform",
@@ -76,48 +78,64 @@ class Domain:
 
 
 _REFLECTANCE = Domain(0.0, 1.0, what="a reflectance")
-_POSITIVE = Domain(0.0, None, open_low=True, what="positive")
 _NON_NEGATIVE = Domain(0.0, None, what="non-negative")
 _IN_GRID = Domain("grid_start", "grid_end", what="a wavelength inside the grid")
-_FRACTION = Domain(0.0, 1.0, what="a fraction")
 
-# The first pattern that matches a parameter's dotted path (without any `[i]`)
-# gives its domain; no match means unbounded (positions, rotations, directions).
-# Adding a kind of parameter is one line here.
-DOMAINS: list[tuple[str, Domain]] = [
-    ("materials.*.fluorescence.yield", _FRACTION),
-    ("materials.*.fluorescence.*_center", _IN_GRID),
-    ("materials.*.fluorescence.*_width", _POSITIVE),
-    ("materials.*.fluorescence.absorption", _NON_NEGATIVE),
-    ("materials.*.*index", Domain(1.0, None, open_low=True, what="a refractive index")),
-    ("materials.*.*.value", _REFLECTANCE),
-    ("materials.*.*.values", _REFLECTANCE),
-    ("materials.*.*.peak", _REFLECTANCE),
-    ("materials.*.*.offset", _REFLECTANCE),
-    ("materials.*.shininess", _POSITIVE),
-    ("*.spectrum.center", _IN_GRID),
-    ("*.center", _IN_GRID),
-    ("*.width", Domain(0.0, None, open_low=True, what="a width")),
-    ("*.spectrum.peak", _NON_NEGATIVE),
-    ("*.spectrum.value", _NON_NEGATIVE),
-    ("*.spectrum.values", _NON_NEGATIVE),
-    ("*.spectrum.offset", _NON_NEGATIVE),
-    ("*.temperature", Domain(0.0, None, open_low=True, what="a temperature")),
-    ("*.intensity", _NON_NEGATIVE),
-    ("camera.fov", Domain(0.0, 180.0, True, True, what="a field of view")),
-    ("camera.exposure", _NON_NEGATIVE),
-    ("objects.*.scale", Domain(0.0, None, open_low=True, what="a scale")),
-    ("*.scale", _NON_NEGATIVE),
-]
+# The parameters of a spectrum (`spectrum.parse_spectrum`'s kinds), by key; a
+# material's spectra are reflectances, everything else's emit. Every other
+# parameter is a key of the scene config, whose `schema.Field` bounds it.
+_SPECTRUM = {
+    "center": _IN_GRID,
+    "width": Domain(0.0, None, open_low=True, what="a width"),
+    "temperature": Domain(0.0, None, open_low=True, what="a temperature"),
+    "scale": _NON_NEGATIVE,
+}
+_EMITTED = {key: _NON_NEGATIVE for key in ("value", "values", "peak", "offset")}
+_REFLECTED = {key: _REFLECTANCE for key in ("value", "values", "peak", "offset")}
+
+
+def _schema_field(parts: list[str]) -> tuple[str, schema.Field | None, int]:
+    """The scene config key at a parameter path, as the reference writes it
+    (`materials.NAME.fluorescence.yield`), its field (`None` if none), and how
+    many parts of the path it takes."""
+    section = parts[0]
+    if section in schema.SECTIONS and len(parts) >= 2:
+        return f"{section}.{parts[1]}", schema.SECTIONS[section].get(parts[1]), 2
+    if section not in schema.NAMED_SECTIONS or len(parts) < 3:
+        return ".".join(parts), None, len(parts)
+    field = schema.NAMED_SECTIONS[section].get(parts[2])
+    key = f"{section}.NAME.{parts[2]}"
+    if field is not None and field.kind == "subtable" and len(parts) >= 4:
+        return f"{key}.{parts[3]}", schema.SUBTABLES[field.sub][1].get(parts[3]), 4
+    return key, field, 3
 
 
 def domain_of(path: str) -> Domain:
-    """The domain of the parameter at a dotted path (see `DOMAINS`)."""
-    base = path.split("[", 1)[0]
-    for pattern, domain in DOMAINS:
-        if fnmatch.fnmatchcase(base, pattern):
-            return domain
-    return Domain()
+    """The physical domain of the parameter at a dotted path.
+
+    A spectrum's parameter gets its kind's domain (`_SPECTRUM`; values of a
+    material's spectra are reflectances). Any other parameter is a scene
+    config key and gets the bounds its `schema.Field` gives it, a wavelength
+    (a band's centre, in nm) limited to the scene's grid. No bounds means
+    unbounded (positions, rotations, directions).
+    """
+    parts = path.split("[", 1)[0].split(".")
+    key, field, used = _schema_field(parts)
+    if field is None or len(parts) > used + (field.kind == "spectrum"):
+        return Domain()
+    if field.kind == "spectrum":
+        spectrum_key = parts[used] if len(parts) > used else ""
+        values = _REFLECTED if parts[0] == "materials" else _EMITTED
+        return _SPECTRUM.get(spectrum_key) or values.get(spectrum_key) or Domain()
+    if field.unit == "nm" and key.endswith("center"):
+        return _IN_GRID
+    return Domain(
+        field.low,
+        field.high,
+        field.open_low,
+        field.open_high,
+        what=f"{key} (its range in the scene config)",
+    )
 
 
 class Transform(eqx.Module):

@@ -22,7 +22,7 @@ from spectralgrad.passes.compose import render_uncached
 from spectralgrad.scene.load import Scene
 from spectralgrad.spectra import observer
 
-__all__ = ["write_report", "write_json", "draw_report", "report_images"]
+__all__ = ["write_report", "write_json", "report_figure", "draw_report", "report_images"]
 
 
 def report_images(names, scenes, images, layout: Layout, x) -> dict[str, dict[str, np.ndarray]]:
@@ -70,13 +70,13 @@ def write_json(path: pathlib.Path, obj) -> None:
         tmp.write_text(text + "\n", encoding="utf-8")
 
 
-def draw_report(result: FitResult, dpi: int = 100) -> np.ndarray:
-    """The report figure as an RGB uint8 array.
+def report_figure(result: FitResult, dpi: int = 100):
+    """The report figure (a matplotlib `Figure` on the Agg canvas).
 
     One row per target: target, initial, fitted and |fitted - target| (scaled
     to its own maximum, which the title gives), each exposed so that the
-    target's 99th percentile is white; below, the loss of each stage on a log
-    scale against the fit's step.
+    target's 99th percentile is white; below, the loss of each stage on its
+    own log axis against the fit's step.
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -88,6 +88,12 @@ def draw_report(result: FitResult, dpi: int = 100) -> np.ndarray:
     for row, (name, im) in enumerate(result.images.items()):
         _draw_panels(fig.add_subfigure(grid[row]), name, im)
     _draw_losses(fig.add_subfigure(grid[rows]), result)
+    return fig
+
+
+def draw_report(result: FitResult, dpi: int = 100) -> np.ndarray:
+    """The report figure (`report_figure`) as an RGB uint8 array."""
+    fig = report_figure(result, dpi)
     fig.canvas.draw()
     return np.array(fig.canvas.buffer_rgba())[..., :3]
 
@@ -111,6 +117,8 @@ def _draw_panels(fig, name: str, im: dict[str, np.ndarray]) -> None:
 
 
 def _draw_losses(fig, result: FitResult) -> None:
+    from matplotlib.ticker import MaxNLocator
+
     status = "converged" if result.converged else f"not converged ({result.result})"
     fig.suptitle(f"loss (log scale), {result.steps} steps, {status}", fontsize=10)
     loss = np.asarray(result.loss_history, np.float64)
@@ -128,7 +136,11 @@ def _draw_losses(fig, result: FitResult) -> None:
         if not ok.any():
             ax.text(0.5, 0.5, "no accepted step", ha="center", va="center", transform=ax.transAxes)
             continue
-        ax.plot(steps[ok] + 1, values[ok], "o-", color="#c82828", markersize=3, linewidth=1.5)
+        x = steps[ok] + 1
+        ax.plot(x, values[ok], "o-", color="#c82828", markersize=3, linewidth=1.5)
+        if x.size == 1:  # one point: whole steps either side, not a range of fractions
+            ax.set_xlim(x[0] - 1, x[0] + 1)
         ax.set_yscale("log")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(True, which="major", alpha=0.3)
     axes[0].set_ylabel("loss", fontsize=8)

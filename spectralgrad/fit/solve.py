@@ -219,15 +219,9 @@ def fit(
     free = [Free(f) if isinstance(f, str) else f for f in free]
     stages = [Stage()] if stages is None else list(stages)
     _check_arguments(targets, stages, solver, max_steps, patience, ftol)
-    scenes = [t.scene or scene for t in targets]
     names = [t.name or f"target {i}" for i, t in enumerate(targets)]
-    layout = resolve_free(free, scenes)
-    lit = lit_beams(layout.slots)
-    if lit:
-        scenes = [s.keep_dark_bins(lit) for s in scenes]
-    images = target_images(targets, scenes, layout, noise)
+    scenes, layout, images = _prepare(scene, targets, free, noise)
     structures, groups, _ = group_targets(scenes, images, [float(t.weight) for t in targets])
-
     use64 = bool(jax.config.read("jax_enable_x64"))
     ydtype = jnp.float64 if use64 else jnp.float32
     run = _Run(
@@ -263,6 +257,16 @@ def fit(
     except KeyboardInterrupt:  # a second Ctrl-C: give up the extras, keep the numbers
         pass
     return _result(run, x, unc, images_out, names, noise, interrupted, start)
+
+
+def _prepare(scene: Scene, targets: list[Target], free: list[Free], noise: Noise | None):
+    """Each target's scene, the free parameters' layout, and the target images."""
+    scenes = [t.scene or scene for t in targets]
+    layout = resolve_free(free, scenes)
+    lit = lit_beams(layout.slots)
+    if lit:
+        scenes = [s.keep_dark_bins(lit) for s in scenes]
+    return scenes, layout, target_images(targets, scenes, layout, noise)
 
 
 def _result(run: _Run, x, unc, images, names, noise, interrupted, start) -> FitResult:
