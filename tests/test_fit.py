@@ -336,6 +336,14 @@ def _fit_config(tmp_path, extra="", targets='[[targets]]\nname = "lamp"\n', free
     return path
 
 
+def test_the_scene_loader_knows_the_fit_configs_keys():
+    """A fit config given to `render` is recognised by keys that only a fit config has."""
+    from spectralgrad.fit.config import FIT
+    from spectralgrad.scene.load import FIT_CONFIG_KEYS
+
+    assert set(FIT_CONFIG_KEYS) == set(FIT) - {"set"}  # a scene override table is no sign
+
+
 def test_target_images_are_read_from_npy_png_and_exr(tmp_path):
     rgb = np.random.default_rng(0).uniform(0.0, 1.0, (4, 5, 3))
     np.save(tmp_path / "t.npy", rgb)
