@@ -97,7 +97,8 @@ _SUBTABLES = {"solver": SOLVER, "noise": NOISE}
 
 
 def _check_number(value: Any, where: str, field: Field) -> float | int:
-    """A fit config's number: finite, non-negative, inside the field's bounds."""
+    """A fit config's number: finite, inside the field's bounds (every number of a
+    fit config has a lower bound of 0, which the messages name as such)."""
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
         raise ConfigError(where, "expected a finite number", value)
     if field.kind == "int" and not isinstance(value, int):
@@ -109,7 +110,7 @@ def _check_number(value: Any, where: str, field: Field) -> float | int:
     value = int(value) if field.kind == "int" else float(value)
     if field.high is not None and (value > field.high or field.open_high and value == field.high):
         closing = ")" if field.open_high else "]"
-        span = f"[{schema._bound(field.low)}, {schema._bound(field.high)}{closing}"
+        span = f"[{field.low:g}, {field.high:g}{closing}"
         raise ConfigError(where, f"expected a number in {span}", value)
     return value
 
