@@ -39,7 +39,7 @@ clean:
 	rm -rf $(VENV) out experiments/out
 
 reference: $(STAMP)
-	$(BIN)/python -c "from spectralgrad.config.schema import update_readme; update_readme('README.md')"
+	$(BIN)/python -c "from spectralgrad.config.schema import update_reference; update_reference('docs/config.md')"
 
 bench: $(STAMP)
 	$(BIN)/python experiments/bench_render.py configs/room.toml

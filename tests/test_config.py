@@ -190,10 +190,10 @@ def test_bad_assignments(text):
         parse_assignment(text)
 
 
-def test_readme_config_reference_is_current():
+def test_config_reference_is_current():
     import pathlib
 
     from spectralgrad.config import schema
 
-    readme = pathlib.Path(__file__).resolve().parents[1] / "README.md"
-    assert schema.readme_block(readme) == schema.reference().strip(), "run `make reference`"
+    doc = pathlib.Path(__file__).resolve().parents[1] / "docs" / "config.md"
+    assert schema.reference_block(doc) == schema.reference().strip(), "run `make reference`"
