@@ -85,8 +85,9 @@ def _delta_e(bins: int, mode: str = "exact") -> np.ndarray:
 
 
 def test_colorchecker_under_d65_matches_colour_science_at_default_bins():
+    """A float32 render of the chart (measured: mean 0.0017, max 0.0035)."""
     de = _delta_e(42)
-    assert de.mean() < 0.01 and de.max() < 0.02, (de.mean(), de.max())
+    assert de.mean() < 0.005 and de.max() < 0.01, (de.mean(), de.max())
 
 
 @pytest.mark.slow
@@ -161,9 +162,10 @@ def pairs_reference():
 
 @pytest.mark.parametrize("bins", [7, 13, 27, 42, 126])
 def test_colorchecker_under_five_illuminants_is_exact_at_any_bin_count(bins, pairs_reference):
+    """docs/colour.md: 4.1e-07 mean, 4.7e-07 max, the same at every bin count."""
     de = _pair_errors(bins, "exact", pairs_reference)
     means = de.mean(axis=1)
-    assert np.all(means < 0.01) and de.max() < 0.02, dict(zip(ILLUMINANTS, means))
+    assert de.max() < 1e-6, (dict(zip(ILLUMINANTS, means)), de.max())
 
 
 def test_colorchecker_folded_on_bins_is_not_exact(pairs_reference):
