@@ -1,4 +1,4 @@
-"""The README's statements about each primitive's geometry, before the transform."""
+"""The statements of docs/model.md about each primitive's geometry, before the transform."""
 
 from __future__ import annotations
 
