@@ -15,4 +15,11 @@ jax.config.update("jax_enable_x64", True)
 
 @pytest.fixture(autouse=True)
 def _no_jax_cache_leak():
+    """A test that turns the persistent cache on (the command line in-process)
+    fails, and the cache is off again for the next test."""
+    before = jax.config.jax_compilation_cache_dir
     yield
+    after = jax.config.jax_compilation_cache_dir
+    if after != before:
+        jax.config.update("jax_compilation_cache_dir", before)
+        pytest.fail(f"the test left JAX's persistent compilation cache at {after!r}")

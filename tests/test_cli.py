@@ -146,13 +146,21 @@ def test_unwritable_output_and_unknown_format(scene_file, tmp_path):
 
 
 def test_shipped_configs_load():
+    import jax
+
     import spectralgrad as sg
 
-    for path in sorted((REPO / "configs").glob("*.toml")):
+    paths = sorted((REPO / "configs").glob("*.toml"))
+    assert len(paths) >= 10
+    for path in paths:
         if path.name.startswith("fit_"):  # a fit config names its scene
-            sg.load_fit_config(path)
+            spec = sg.load_fit_config(path)
+            assert spec.free and spec.targets, path.name
         else:
-            sg.load_scene(path)
+            scene = sg.load_scene(path)
+            assert scene.structure.triangle_count > 0, path.name
+            leaves = jax.tree.leaves(scene.params)
+            assert leaves and all(np.all(np.isfinite(np.asarray(x))) for x in leaves), path.name
 
 
 def test_the_compilation_cache_directory_follows_the_environment(monkeypatch, tmp_path):

@@ -2,6 +2,7 @@
 
 import importlib.util
 import json
+import math
 import pathlib
 
 import pytest
@@ -29,10 +30,13 @@ def test_time_vs_error_quick(tmp_path, capsys):
     assert (tmp_path / "time_vs_error_room.png").stat().st_size > 1000
 
 
-def test_bench_render_small(capsys):
+def test_bench_render_small(tmp_path, capsys):
+    out_json = tmp_path / "bench.json"
     load("bench_render").main(
         [
             ROOM,
+            "--json",
+            str(out_json),
             "--width",
             "32",
             "--height",
@@ -47,15 +51,23 @@ def test_bench_render_small(capsys):
         ]
     )
     out = capsys.readouterr().out
+    rows = json.loads(out_json.read_text())
     for key in (
         "compile_s",
         "first_render_s",
+        "warm_lightmap_s",
         "warm_camera_only_s",
         "peak_rss_mib",
         "warm_primary_nearest_hit_s",
         "warm_camera_without_specular_s",
     ):
-        assert key in out
+        assert key in out  # the printed table
+        value = rows[key]
+        assert isinstance(value, float) and math.isfinite(value) and value > 0, (key, value)
+    assert rows["warm_full_s"] == pytest.approx(
+        rows["warm_lightmap_s"] + rows["warm_camera_only_s"]
+    )
+    assert rows["image"] == "32x24x1 spp" and rows["triangles"] > 0 and rows["texels"] > 0
 
 
 @pytest.mark.slow

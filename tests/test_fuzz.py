@@ -215,8 +215,13 @@ def test_the_front_door_never_breaks(changes, sets, tmp_path, monkeypatch):
 
 
 def test_zz_report_fuzz_outcomes():
-    """Print what the fuzz met (`pytest -s` shows it); the long run's count goes in the docs."""
+    """Print what the fuzz met (`pytest -s` shows it; the long run's count goes in
+    the docs), and check that it met something: every case ran `info` and counted
+    its outcome, and the unchanged base config (the simplest case) exits 0. Only
+    where the fuzz ran in this process (not on another pytest-xdist worker)."""
     if _state["cases"]:
         print(f"\nfuzz: {_state['cases']} cases, {_state['renders']} full renders")
         for line, n in sorted(_state["outcomes"].items(), key=lambda x: -x[1])[:25]:
             print(f"  {n:5d}  {line}")
+        assert sum(_state["outcomes"].values()) >= _state["cases"], _state
+        assert 0 < _state["renders"] <= _state["cases"] and "exit 0" in _state["outcomes"]

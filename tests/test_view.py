@@ -196,7 +196,7 @@ def prism_viewer():
     return viewer
 
 
-def _session(viewer, aspect=16 / 9):
+def _tab(viewer, aspect=16 / 9):
     from spectralgrad.viewer.server import Tab, initial_camera
 
     s = Tab(viewer)
@@ -206,7 +206,7 @@ def _session(viewer, aspect=16 / 9):
 
 def test_slider_change_renders_what_render_gives(prism_viewer, tmp_path):
     v = prism_viewer
-    s = _session(v)
+    s = _tab(v)
     s.frame(s.worker.state, True)
     before = s.last.linear.copy()
     s.set_value("materials.glass.index_coefficient", None, 0.8)
@@ -222,7 +222,7 @@ def test_slider_change_renders_what_render_gives(prism_viewer, tmp_path):
 
 def test_camera_change_reuses_the_lit_textures_and_compiles_nothing(prism_viewer):
     v = prism_viewer
-    s = _session(v)
+    s = _tab(v)
     s.frame(s.worker.state, True)
     lit, relights = s.lit, s.relights
     cam = s.worker.state["camera"]
@@ -262,7 +262,7 @@ def _render_saved(toml, tmp_path):
 def test_saved_config_reproduces_the_frame(prism_viewer, tmp_path):
     """`spectralgrad render` of the saved config gives the frame exactly."""
     v = prism_viewer
-    s = _session(v, aspect=1.5)
+    s = _tab(v, aspect=1.5)
     s.set_value("materials.glass.index_coefficient", None, 0.65)
     s.set_value("lights.lamp.intensity", None, 6.0)
     s.worker.state.update(s.slot.take(0).values)
