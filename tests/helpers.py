@@ -38,11 +38,55 @@ def plane_scene(**over) -> dict:
 
 
 def central_difference(f, x, h):
-    """Float64 central difference of a scalar f at array x along every element."""
+    """Float64 central difference of a scalar f at array x along every element;
+    `h` is one step, or one per element."""
     x = np.asarray(x, np.float64)
+    h = np.broadcast_to(np.asarray(h, np.float64), x.shape)
     out = np.zeros_like(x)
     for i in np.ndindex(x.shape):
         e = np.zeros_like(x)
-        e[i] = h
-        out[i] = (float(f(jnp.asarray(x + e))) - float(f(jnp.asarray(x - e)))) / (2 * h)
+        e[i] = h[i]
+        out[i] = (float(f(jnp.asarray(x + e))) - float(f(jnp.asarray(x - e)))) / (2 * h[i])
     return out
+
+
+def floor_toml(
+    *, width: int = 24, height: int = 16, bins: int = 12, lamp: str = "", floor: str = ""
+) -> str:
+    """A TOML scene: a grey 10 x 10 floor quad at y = 0 under a lamp at (0, 3, 0),
+    seen from above. `lamp` and `floor` add lines to those tables (a key given
+    again replaces the default: `floor='type = "cube"'`)."""
+    floor_keys = {"type": '"quad"', "scale": "10.0"}
+    for line in filter(None, floor.splitlines()):
+        key, value = (s.strip() for s in line.split("=", 1))
+        floor_keys[key] = value
+    floor_lines = "".join(f"{k} = {v}\n" for k, v in floor_keys.items())
+    lamp_lines = lamp.rstrip("\n") + "\n" if lamp else ""
+    return f"""
+[render]
+width = {width}
+height = {height}
+texel_density = 2.0
+[wavelengths]
+bins = {bins}
+[camera]
+position = [0.0, 6.0, 0.1]
+look_at = [0.0, 0.0, 0.0]
+[lights.lamp]
+position = [0.0, 3.0, 0.0]
+intensity = 20.0
+{lamp_lines}[materials.grey]
+diffuse = 0.5
+[objects.floor]
+{floor_lines}material = "grey"
+"""
+
+
+def quiet_colour():
+    """colour-science, imported without the warnings it gives at import."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", module=r"colour(\.|$)")
+        import colour
+    return colour

@@ -4,8 +4,6 @@ and clean failures."""
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import pytest
 
@@ -14,11 +12,9 @@ from spectralgrad.errors import ConfigError
 from spectralgrad.passes.compose import render
 from spectralgrad.scene.load import describe, load_scene
 from spectralgrad.spectra import observer
-from tests.helpers import plane_scene
+from tests.helpers import plane_scene, quiet_colour
 
-with warnings.catch_warnings():
-    warnings.filterwarnings("ignore", module=r"colour(\.|$)")
-    import colour
+colour = quiet_colour()
 
 NIKON = "Nikon 5100 (NPL)"
 SHAPE = colour.SpectralShape(380, 780, 1)

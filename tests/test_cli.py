@@ -1,47 +1,14 @@
 """The command line end to end: outputs, --set, info, and clean failures."""
 
 import os
-import pathlib
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
+from .helpers import floor_toml
+from .subprocesses import REPO, run_cli
 
-SCENE = """
-[render]
-width = 24
-height = 16
-texel_density = 2.0
-[wavelengths]
-bins = 12
-[camera]
-position = [0.0, 6.0, 0.1]
-look_at = [0.0, 0.0, 0.0]
-[lights.lamp]
-position = [0.0, 3.0, 0.0]
-intensity = 20.0
-[materials.grey]
-diffuse = 0.5
-[objects.floor]
-type = "quad"
-scale = 10.0
-material = "grey"
-"""
-
-
-def run(*args, cwd):
-    env = dict(os.environ, JAX_PLATFORMS="cpu")
-    return subprocess.run(
-        [sys.executable, "-m", "spectralgrad.cli.main", *map(str, args)],
-        cwd=cwd,
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=300,
-    )
+SCENE = floor_toml()
 
 
 @pytest.fixture()
@@ -54,12 +21,12 @@ def scene_file(tmp_path):
 def test_render_png_exr_npy_and_set(scene_file, tmp_path):
     from PIL import Image
 
-    r = run("render", scene_file, "-o", tmp_path / "a.png", "--quiet", cwd=tmp_path)
+    r = run_cli("render", scene_file, "-o", tmp_path / "a.png", "--quiet", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     with Image.open(tmp_path / "a.png") as png:
         assert png.size == (24, 16) and png.mode == "RGB"
     (tmp_path / "out").mkdir()  # an output's folder must exist; it is never created
-    r = run(
+    r = run_cli(
         "render",
         scene_file,
         "-o",
@@ -75,7 +42,7 @@ def test_render_png_exr_npy_and_set(scene_file, tmp_path):
     assert r.returncode == 0, r.stderr
     bright = np.load(tmp_path / "out" / "a.npy")
     assert bright.shape == (6, 8, 3) and bright.dtype == np.float32
-    r = run(
+    r = run_cli(
         "render",
         scene_file,
         "-o",
@@ -88,7 +55,7 @@ def test_render_png_exr_npy_and_set(scene_file, tmp_path):
     )
     dim = np.load(tmp_path / "b.npy")
     np.testing.assert_allclose(bright, 2 * dim, rtol=1e-5)
-    r = run("render", scene_file, "-o", tmp_path / "a.exr", cwd=tmp_path)
+    r = run_cli("render", scene_file, "-o", tmp_path / "a.exr", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     import OpenEXR
 
@@ -99,7 +66,7 @@ def test_render_png_exr_npy_and_set(scene_file, tmp_path):
 
 
 def test_info_lists_structure_and_skipped_passes(scene_file, tmp_path):
-    r = run("info", scene_file, "--set", "render.shadows=false", cwd=tmp_path)
+    r = run_cli("info", scene_file, "--set", "render.shadows=false", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     for text in [
         "triangles: 2",
@@ -126,7 +93,7 @@ def test_info_lists_structure_and_skipped_passes(scene_file, tmp_path):
 )
 def test_bad_input_exits_2_with_one_line(scene_file, tmp_path, args, message):
     out = tmp_path / "x.png"
-    r = run("render", scene_file, "-o", out, *args, cwd=tmp_path)
+    r = run_cli("render", scene_file, "-o", out, *args, cwd=tmp_path)
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], r.stderr
@@ -137,11 +104,11 @@ def test_bad_input_exits_2_with_one_line(scene_file, tmp_path, args, message):
 def test_unwritable_output_and_unknown_format(scene_file, tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("")
-    r = run("render", scene_file, "-o", blocker / "x.png", cwd=tmp_path)
+    r = run_cli("render", scene_file, "-o", blocker / "x.png", cwd=tmp_path)
     assert r.returncode == 2 and "x.png" in r.stderr and len(r.stderr.strip().splitlines()) == 1
-    r = run("render", scene_file, "-o", tmp_path / "x.jpg", cwd=tmp_path)
+    r = run_cli("render", scene_file, "-o", tmp_path / "x.jpg", cwd=tmp_path)
     assert r.returncode == 2 and "unknown output format" in r.stderr
-    r = run("render", tmp_path / "missing.toml", "-o", tmp_path / "x.png", cwd=tmp_path)
+    r = run_cli("render", tmp_path / "missing.toml", "-o", tmp_path / "x.png", cwd=tmp_path)
     assert r.returncode == 2 and "missing.toml: no such config file" in r.stderr
 
 
@@ -193,11 +160,11 @@ def test_info_says_how_the_camera_samples_pixels(tmp_path):
     the room uses them, and the full grid where adaptive supersampling is switched off or
     the image is below the sparse loop's size."""
     room = str(REPO / "configs" / "room.toml")
-    r = run("info", room, cwd=tmp_path)
+    r = run_cli("info", room, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert "640x480, 1 ray/pixel, 4 at geometric edges (adaptive supersampling)" in r.stdout
     assert "specular: per pixel, only in the tiles of rays that see blue, yellow, white" in r.stdout
-    r = run("info", room, "--set", "render.adaptive_supersampling=false", cwd=tmp_path)
+    r = run_cli("info", room, "--set", "render.adaptive_supersampling=false", cwd=tmp_path)
     assert "640x480, 4 rays/pixel" in r.stdout
-    r = run("info", room, "--set", "render.width=64", "--set", "render.height=48", cwd=tmp_path)
+    r = run_cli("info", room, "--set", "render.width=64", "--set", "render.height=48", cwd=tmp_path)
     assert "64x48, 4 rays/pixel" in r.stdout

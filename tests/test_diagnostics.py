@@ -11,28 +11,12 @@ from spectralgrad.cli.main import main
 from spectralgrad.scene import diagnostics
 from spectralgrad.scene.load import load_config, set_by_path
 
-SCENE = """
-[render]
-width = 24
-height = 16
-texel_density = 2.0
-[wavelengths]
-bins = 12
-[camera]
-position = [0.0, 6.0, 0.1]
-look_at = [0.0, 0.0, 0.0]
-[lights.lamp]
-position = [0.0, 3.0, 0.0]
-intensity = 20.0
-spectrum = { type = "gaussian", center = [900.0], width = [5.0], peak = [1.0] }
-[materials.grey]
-diffuse = 0.5
-[objects.floor]
-type = "cube"
-scale = 10.0
-position = [0.0, -5.0, 0.0]
-material = "grey"
-"""
+from .helpers import floor_toml
+
+SCENE = floor_toml(
+    lamp='spectrum = { type = "gaussian", center = [900.0], width = [5.0], peak = [1.0] }',
+    floor='type = "cube"\nposition = [0.0, -5.0, 0.0]',
+)
 
 
 def _prism(**over):

@@ -26,7 +26,7 @@ from spectralgrad.passes.camera import project
 from spectralgrad.scene.load import get_by_path
 from spectralgrad.spectra.observer import linear_srgb_to_xyz
 
-from .helpers import plane_scene
+from .helpers import central_difference, plane_scene
 
 with warnings.catch_warnings():
     warnings.filterwarnings("ignore", module=r"colour(\.|$)")
@@ -199,12 +199,9 @@ def test_image_gradients_through_the_exact_fold_match_float64_central_difference
     grad = np.asarray(jax.jit(jax.grad(loss))(x))
     loss = jax.jit(loss)
     steps = [h for _, h in keys] + [1e-4] * len(bins)
-    for i, h in enumerate(steps):
-        e = np.zeros(x.size)
-        e[i] = h
-        numeric = (float(loss(x + e)) - float(loss(x - e))) / (2 * h)
-        assert grad[i] != 0, i
-        assert abs(grad[i] - numeric) <= 1e-5 * abs(numeric), (i, grad[i], numeric)
+    numeric = central_difference(loss, x, np.array(steps))
+    assert np.all(grad != 0), grad
+    assert np.all(np.abs(grad - numeric) <= 1e-5 * np.abs(numeric)), (grad, numeric)
 
 
 def test_bad_direct_light_names_the_key():

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import os
-import pathlib
 import re
 import signal
 import subprocess
@@ -26,7 +25,8 @@ from spectralgrad.fit import solve as fitting
 from spectralgrad.io import images as sgio
 from spectralgrad.spectra import observer
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
+from .subprocesses import REPO, run_cli, spawn_cli
+
 DATA = REPO / "tests" / "data"
 TINY = DATA / "fit_tiny.toml"
 CENTER, PAPER = "lights.lamp.spectrum.center", "materials.paper.diffuse.value"
@@ -292,19 +292,6 @@ def test_bad_targets_raise_config_errors():
 # --------------------------------------------------------------------------- files and CLI
 
 
-def _run(*args, cwd=REPO, **kw):
-    env = dict(os.environ, JAX_PLATFORMS="cpu")
-    return subprocess.run(
-        [sys.executable, "-m", "spectralgrad.cli.main", *map(str, args)],
-        cwd=cwd,
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=600,
-        **kw,
-    )
-
-
 def _fit_config(tmp_path, extra="", targets='[[targets]]\nname = "lamp"\n', free=None):
     free = free or (
         '[[free]]\npath = "materials.paper.diffuse.value"\ninitial = 0.4\nbounds = [0.0, 1.0]\n'
@@ -374,7 +361,7 @@ def test_cli_bad_input_exits_2_with_one_line(tmp_path, capsys, kind, match):
 @pytest.mark.slow
 def test_cli_fit_writes_result_and_figure(tmp_path):
     out = tmp_path / "out"
-    r = _run("fit", TINY, "-o", out)
+    r = run_cli("fit", TINY, "-o", out)
     assert r.returncode == 0, r.stderr
     result = json.loads((out / "result.json").read_text())
     assert result["converged"] is True and result["result"] == "successful"
@@ -386,7 +373,7 @@ def test_cli_fit_writes_result_and_figure(tmp_path):
         assert im.width > 4 * 16 and im.height > 16
     assert "converged" in r.stdout
     # A step limit too small: exit 3, converged false with the reason, best values kept.
-    r = _run("fit", TINY, "-o", out, "--max-steps", "2")
+    r = run_cli("fit", TINY, "-o", out, "--max-steps", "2")
     assert r.returncode == 3
     result = json.loads((out / "result.json").read_text())
     assert result["converged"] is False and result["result"] == "nonlinear_max_steps_reached"
@@ -407,24 +394,10 @@ def test_cli_ctrl_c_writes_the_fit_so_far(tmp_path):
         ),
     )
     out = tmp_path / "out"
-    env = dict(os.environ, JAX_PLATFORMS="cpu")
-    # A shell without job control starts background jobs with SIGINT ignored,
-    # and an ignored disposition is inherited, so Python in the child would
-    # install no KeyboardInterrupt handler. A Python-level handler here is
-    # reset to the default by exec, which is what a terminal gives the child.
-    # (No preexec_fn: forking a process that runs JAX threads warns.)
-    old = signal.signal(signal.SIGINT, signal.default_int_handler)
-    try:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "spectralgrad.cli.main", "fit", str(cfg), "-o", str(out)],
-            cwd=REPO,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-            env=env,
-        )
-    finally:
-        signal.signal(signal.SIGINT, old)
+    # SIGINT at its default in the child, as a terminal gives it (spawn_cli).
+    proc = spawn_cli(
+        "fit", cfg, "-o", out, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
     try:
         deadline = time.monotonic() + 300
         while time.monotonic() < deadline:

@@ -25,7 +25,7 @@ from spectralgrad.passes.camera import project
 from spectralgrad.spectra import fluorescence, materials, observer
 from spectralgrad.spectra.spectrum import WavelengthGrid
 
-from .helpers import plane_scene
+from .helpers import central_difference, plane_scene
 
 with warnings.catch_warnings():
     warnings.filterwarnings("ignore", module=r"colour(\.|$)")
@@ -351,13 +351,11 @@ def test_image_gradients_match_float64_central_differences():
     x = jnp.asarray([FLUO[k] for k in keys])
     grad = np.asarray(jax.jit(jax.grad(loss))(x))
     loss = jax.jit(loss)
+    steps = np.array([1e-2 if key.endswith(("center", "width")) else 1e-4 for key in keys])
+    numeric = central_difference(loss, x, steps)
     for i, key in enumerate(keys):
-        h = 1e-2 if key.endswith(("center", "width")) else 1e-4
-        e = np.zeros(len(keys))
-        e[i] = h
-        numeric = (float(loss(x + e)) - float(loss(x - e))) / (2 * h)
         assert grad[i] != 0, key
-        assert abs(grad[i] - numeric) <= 1e-5 * abs(numeric), (key, grad[i], numeric)
+        assert abs(grad[i] - numeric[i]) <= 1e-5 * abs(numeric[i]), (key, grad[i], numeric[i])
 
 
 def test_changing_a_fluorescence_parameter_does_not_recompile():

@@ -3,11 +3,9 @@ pipes, the wrong kind of config, `--set` typos and the wording of messages."""
 
 import gc
 import os
-import pathlib
 import re
 import signal
 import subprocess
-import sys
 import time
 
 import numpy as np
@@ -15,9 +13,8 @@ import pytest
 
 from spectralgrad.cli import main as cli
 
+from .subprocesses import REPO, spawn_cli
 from .test_cli import SCENE
-
-REPO = pathlib.Path(__file__).resolve().parents[1]
 
 
 def main(capsys, *args):
@@ -116,29 +113,21 @@ def test_an_interrupt_swallowed_by_a_gc_callback_still_stops_the_render(
     assert "interrupted" in one_line(err)
 
 
-def _spawn(args, **kw):
-    env = dict(os.environ, JAX_PLATFORMS="cpu")
-    # Started with SIGINT at its default (see test_fit's interrupt test).
-    old = signal.signal(signal.SIGINT, signal.default_int_handler)
-    try:
-        return subprocess.Popen(
-            [sys.executable, "-m", "spectralgrad.cli.main", *map(str, args)],
-            env=env,
-            text=True,
-            **kw,
-        )
-    finally:
-        signal.signal(signal.SIGINT, old)
-
-
 @pytest.mark.slow
 def test_sigint_at_any_moment_exits_130_and_writes_nothing(scene_file, tmp_path):
     """Ctrl-C during the imports, the loading, the compile and the render."""
     sent = 0
     for i, delay in enumerate((0.3, 1.5, 3.0, 5.0)):
         out = tmp_path / f"x{i}.png"
-        proc = _spawn(
-            ["render", scene_file, "-o", out, "--width", "64", "--height", "48"],
+        proc = spawn_cli(
+            "render",
+            scene_file,
+            "-o",
+            out,
+            "--width",
+            "64",
+            "--height",
+            "48",
             cwd=tmp_path,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
@@ -175,7 +164,7 @@ def test_a_closed_pipe_ends_info_quietly(scene_file, tmp_path):
     read, write = os.pipe()
     os.close(read)
     try:
-        proc = _spawn(["info", scene_file], cwd=tmp_path, stdout=write, stderr=subprocess.PIPE)
+        proc = spawn_cli("info", scene_file, cwd=tmp_path, stdout=write, stderr=subprocess.PIPE)
     finally:
         os.close(write)
     _, err = proc.communicate(timeout=300)

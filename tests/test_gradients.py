@@ -19,7 +19,7 @@ import pytest
 import spectralgrad as sg
 from spectralgrad.passes import compose as renderer
 
-from .helpers import plane_scene
+from .helpers import central_difference, plane_scene
 
 # (dotted path, the passes it reaches besides end to end).
 LIGHTMAP, CAMERA = "lightmap", "camera"
@@ -104,19 +104,6 @@ def _setup():
     return scene, losses, compiled
 
 
-def _central_difference(loss, params, path, x0):
-    x0 = np.asarray(x0, np.float64)
-    out = np.zeros_like(x0)
-    for i in np.ndindex(x0.shape):
-        h = 1e-5 * max(1.0, abs(float(x0[i])))
-        e = np.zeros_like(x0)
-        e[i] = h
-        up = float(loss(sg.replace(params, path, x0 + e)))
-        down = float(loss(sg.replace(params, path, x0 - e)))
-        out[i] = (up - down) / (2 * h)
-    return out
-
-
 @pytest.mark.parametrize("kind", PASSES)
 @pytest.mark.parametrize("path, passes", CASES, ids=[c[0] for c in CASES])
 def test_grad_and_jvp_match_float64_central_differences(path, passes, kind):
@@ -128,8 +115,9 @@ def test_grad_and_jvp_match_float64_central_differences(path, passes, kind):
     def loss(p):
         return jvp(p, zero)[0]
 
-    x0 = sg.get_by_path(params, path)
-    fd = _central_difference(loss, params, path, x0)
+    x0 = np.asarray(sg.get_by_path(params, path), np.float64)
+    step = 1e-5 * np.maximum(1.0, np.abs(x0))
+    fd = central_difference(lambda x: loss(sg.replace(params, path, x)), x0, step)
     if kind != "end to end" and kind not in passes:
         # The pass does not see this parameter at all.
         np.testing.assert_array_equal(np.asarray(sg.get_by_path(grad(params), path)), 0.0)

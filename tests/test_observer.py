@@ -1,7 +1,5 @@
 """Tests for spectralgrad.spectra.observer against colour-science at 1 nm."""
 
-import warnings
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -29,9 +27,9 @@ from spectralgrad.spectra.spectrum import (
     named_illuminant,
 )
 
-with warnings.catch_warnings():
-    warnings.filterwarnings("ignore", module=r"colour(\.|$)")
-    import colour
+from .helpers import quiet_colour
+
+colour = quiet_colour()
 
 CMFS = colour.MSDS_CMFS["CIE 1931 2 Degree Standard Observer"]
 SHAPE_1NM = colour.SpectralShape(360, 830, 1)

@@ -15,6 +15,9 @@ from spectralgrad.spectra import observer
 
 from .helpers import central_difference, plane_scene
 
+# A directional light of irradiance 2, 26.6 degrees from the vertical.
+SUN = {"type": "directional", "direction": [1.0, -2.0, 0.0], "spectrum": 1.0, "intensity": 2.0}
+
 
 def _texel_luminance(scene):
     lm = sg.lightmap_pass(scene.structure, scene.data, scene.params)
@@ -29,29 +32,37 @@ def _y_of_constant(scene, value=1.0):
     return float(np.asarray(scene.data[key])[1].sum() * value)
 
 
+def _plane_pixel_points(n: int = 32) -> np.ndarray:
+    """The floor point at the centre of each pixel of plane_scene's n x n image,
+    (n, n, 3). Camera at (0, 8, 0) looking down, up = -z: image x is world +x,
+    image up is world -z."""
+    half = np.tan(np.radians(30.0))
+    c = ((np.arange(n) + 0.5) / n * 2 - 1) * half
+    px, py = np.meshgrid(c, -c)
+    return np.stack([8 * px, np.zeros_like(px), -8 * py], axis=-1)
+
+
+def _plane_lambert(points: np.ndarray, white: float) -> np.ndarray:
+    """Kd I cos / d^2 of plane_scene's lamp at floor points (..., 3), in units of
+    the luminance `white` of a constant spectrum of 1."""
+    d = np.array([1.0, 3.0, -0.5]) - points
+    dist = np.linalg.norm(d, axis=-1)
+    cos = d[..., 1] / dist  # the floor's normal is +y
+    return 0.5 * 10.0 * white * np.maximum(cos, 0) / dist**2
+
+
 def test_lambert_and_inverse_square_on_a_plane():
     scene = sg.load_scene(
         plane_scene(**{"render.shadows": False, "objects.floor.two_sided": False})
     )
     y, points = _texel_luminance(scene)
-    light = np.array([1.0, 3.0, -0.5])
-    d = light - points
-    dist = np.linalg.norm(d, axis=1)
-    cos = d[:, 1] / dist  # floor normal is +y
-    expected = 0.5 * 10.0 * _y_of_constant(scene) * np.maximum(cos, 0) / dist**2
+    expected = _plane_lambert(points, _y_of_constant(scene))
     np.testing.assert_allclose(y, expected, rtol=1e-10, atol=1e-14)
 
 
 def test_directional_light_is_lambert_without_falloff():
     cfg = plane_scene(**{"render.shadows": False, "objects.floor.two_sided": False})
-    cfg["lights"] = {
-        "sun": {
-            "type": "directional",
-            "direction": [1.0, -2.0, 0.0],
-            "spectrum": 1.0,
-            "intensity": 2.0,
-        }
-    }
+    cfg["lights"] = {"sun": dict(SUN)}
     scene = sg.load_scene(cfg)
     y, _ = _texel_luminance(scene)
     cos = 2 / np.sqrt(5)
@@ -140,15 +151,7 @@ def test_every_pixel_shows_the_analytic_irradiance_of_its_floor_point():
     scene = sg.load_scene(plane_scene(**{"render.texel_density": 16.0, "render.shadows": False}))
     image = np.asarray(sg.render(scene))
     y = np.asarray(observer.linear_srgb_to_xyz(image))[..., 1]
-    # Camera at (0, 8, 0) looking down, up = -z: image x is world +x, image up is world -z.
-    n = 32
-    half = np.tan(np.radians(30.0))
-    c = ((np.arange(n) + 0.5) / n * 2 - 1) * half
-    px, py = np.meshgrid(c, -c)
-    points = np.stack([8 * px, np.zeros_like(px), -8 * py], axis=-1)
-    d = np.array([1.0, 3.0, -0.5]) - points
-    dist = np.linalg.norm(d, axis=-1)
-    expected = 0.5 * 10.0 * _y_of_constant(scene) * (d[..., 1] / dist) / dist**2
+    expected = _plane_lambert(_plane_pixel_points(), _y_of_constant(scene))
     np.testing.assert_allclose(y, expected, rtol=2e-3)
 
 
@@ -158,14 +161,7 @@ def test_the_floors_own_density_gives_the_analytic_irradiance_under_a_coarse_ren
     fine = sg.load_scene(plane_scene(**over, **{"objects.floor.texel_density": 16.0}))
     assert fine.object_texel_counts()["floor"] == 2 * 2 * 320 * 320  # two-sided quad
     coarse = sg.load_scene(plane_scene(**over))
-    n = 32
-    half = np.tan(np.radians(30.0))
-    c = ((np.arange(n) + 0.5) / n * 2 - 1) * half
-    px, py = np.meshgrid(c, -c)
-    points = np.stack([8 * px, np.zeros_like(px), -8 * py], axis=-1)
-    d = np.array([1.0, 3.0, -0.5]) - points
-    dist = np.linalg.norm(d, axis=-1)
-    expected = 0.5 * 10.0 * _y_of_constant(fine) * (d[..., 1] / dist) / dist**2
+    expected = _plane_lambert(_plane_pixel_points(), _y_of_constant(fine))
     errors = {}
     for name, scene in (("fine", fine), ("coarse", coarse)):
         y = np.asarray(observer.linear_srgb_to_xyz(np.asarray(sg.render(scene))))[..., 1]
@@ -185,14 +181,7 @@ def test_a_uniformly_lit_floor_is_exact_at_any_objects_density():
                 "objects.floor.texel_density": floor,
             }
         )
-        cfg["lights"] = {
-            "sun": {
-                "type": "directional",
-                "direction": [1.0, -2.0, 0.0],
-                "spectrum": 1.0,
-                "intensity": 2.0,
-            }
-        }
+        cfg["lights"] = {"sun": dict(SUN)}
         scene = sg.load_scene(cfg)
         side = max(2, int(np.ceil(20 * floor)))
         assert scene.object_texel_counts() == {
@@ -350,11 +339,7 @@ def test_every_pixel_shows_the_analytic_phong_specular_of_its_floor_point():
     }
     scene = sg.load_scene(cfg)
     y = np.asarray(observer.linear_srgb_to_xyz(np.asarray(sg.render(scene))))[..., 1]
-    n = 32
-    half = np.tan(np.radians(30.0))
-    c = ((np.arange(n) + 0.5) / n * 2 - 1) * half
-    px, py = np.meshgrid(c, -c)
-    points = np.stack([8 * px, np.zeros_like(px), -8 * py], axis=-1)
+    points = _plane_pixel_points()
     view = np.array([0.0, 8.0, 0.0]) - points
     view /= np.linalg.norm(view, axis=-1, keepdims=True)
     normal = np.array([0.0, 1.0, 0.0])

@@ -12,7 +12,7 @@ from spectralgrad.io import images as io
 from spectralgrad.passes.compose import render
 from spectralgrad.scene.load import describe, load_scene, set_by_path
 from spectralgrad.spectra import observer
-from tests.helpers import plane_scene
+from tests.helpers import floor_toml, plane_scene
 from tests.test_dispersion import _beam_scene
 
 # The colour render that a spectral image folds to exactly: the per-bin fold of
@@ -197,26 +197,7 @@ def test_npy_round_trip(small_spectral, tmp_path):
     np.testing.assert_array_equal(wavelengths, centres)
 
 
-SCENE = """
-[render]
-width = 6
-height = 4
-texel_density = 2.0
-[wavelengths]
-bins = 16
-[camera]
-position = [0.0, 6.0, 0.1]
-look_at = [0.0, 0.0, 0.0]
-[lights.lamp]
-position = [0.0, 3.0, 0.0]
-intensity = 20.0
-[materials.grey]
-diffuse = 0.5
-[objects.floor]
-type = "quad"
-scale = 10.0
-material = "grey"
-"""
+SCENE = floor_toml(width=6, height=4, bins=16)
 
 
 def _write_scene(tmp_path, extra=""):

@@ -7,7 +7,6 @@ whether or not x64 is enabled globally.
 
 import math
 import pathlib
-import warnings
 
 import jax
 import jax.numpy as jnp
@@ -33,9 +32,9 @@ from spectralgrad.spectra.spectrum import (
     read_spectrum_csv,
 )
 
-with warnings.catch_warnings():
-    warnings.filterwarnings("ignore", module=r"colour(\.|$)")
-    import colour
+from .helpers import central_difference, quiet_colour
+
+colour = quiet_colour()
 
 GRID = WavelengthGrid()
 _gaussian = jax.jit(gaussian_bins)  # one compilation instead of many eager ops
@@ -233,13 +232,7 @@ def test_gaussian_bins_gradient_vs_central_differences():
 
     with x64():
         grad = np.asarray(jax.grad(loss)(jnp.asarray(x0)))
-        numeric = np.zeros(6)
-        for i in range(6):
-            h = 1e-6 * max(1.0, abs(x0[i]))
-            up, down = x0.copy(), x0.copy()
-            up[i] += h
-            down[i] -= h
-            numeric[i] = (float(loss(jnp.asarray(up))) - float(loss(jnp.asarray(down)))) / (2 * h)
+        numeric = central_difference(loss, x0, 1e-6 * np.maximum(1.0, np.abs(x0)))
     np.testing.assert_allclose(grad, numeric, rtol=1e-6, atol=1e-9)
 
 

@@ -1,0 +1,49 @@
+"""`spectralgrad` in a subprocess, as a user's shell runs it."""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+
+
+def cli_command(*args) -> list[str]:
+    """`spectralgrad ARGS` as this interpreter runs it."""
+    return [sys.executable, "-m", "spectralgrad.cli.main", *map(str, args)]
+
+
+def cli_env() -> dict:
+    """The environment of the test run, on the CPU."""
+    return dict(os.environ, JAX_PLATFORMS="cpu")
+
+
+def run_cli(*args, cwd=REPO, timeout=600, **kw) -> subprocess.CompletedProcess:
+    """Run `spectralgrad ARGS` to the end, its text output captured."""
+    return subprocess.run(
+        cli_command(*args),
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        env=cli_env(),
+        timeout=timeout,
+        **kw,
+    )
+
+
+def spawn_cli(*args, **kw) -> subprocess.Popen:
+    """Start `spectralgrad ARGS` with SIGINT at its default disposition.
+
+    A shell without job control starts background jobs with SIGINT ignored,
+    and an ignored disposition is inherited, so Python in the child would
+    install no KeyboardInterrupt handler. A Python-level handler here is
+    reset to the default by exec, which is what a terminal gives the child.
+    (No preexec_fn: forking a process that runs JAX threads warns.)"""
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        return subprocess.Popen(cli_command(*args), env=cli_env(), text=True, **kw)
+    finally:
+        signal.signal(signal.SIGINT, old)
