@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-all lint setup clean reference bench
+.PHONY: demo test test-fast test-all lint setup clean reference bench
 
 setup: $(STAMP)
 
@@ -27,6 +27,11 @@ PYTEST_WORKERS ?= auto
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n $(PYTEST_WORKERS)
+
+# The loop while editing: the suite without the tests marked slow (renders, fits,
+# gradients, subprocesses; tests/conftest.py), under 2 minutes on 2 cores.
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -n $(PYTEST_WORKERS) -m "not slow and not expensive"
 
 test-all: $(STAMP)
 	$(BIN)/python -m pytest -n $(PYTEST_WORKERS) -m ""

@@ -1,7 +1,7 @@
 """Test set-up: float64 available everywhere (float32 scenes stay float32), and
 no persistent compilation cache: the command line turns one on, and tests that
 call it in-process (or in a subprocess) must not write to the user's cache or
-depend on what an earlier run left there."""
+depend on what an earlier run left there. And which tests are `slow`."""
 
 import os
 
@@ -23,3 +23,47 @@ def _no_jax_cache_leak():
     if after != before:
         jax.config.update("jax_compilation_cache_dir", before)
         pytest.fail(f"the test left JAX's persistent compilation cache at {after!r}")
+
+
+# Modules whose tests compile a render, a fit, a gradient or a subprocess of the
+# command line: seconds of CPU each (2026-12-17, e.g. test_diagnostics 7.5 s,
+# test_accel 4 s, test_direct 1.8 s, test_dark_bins 0.9 s a test on average;
+# docs/performance.md, "The test suite"). Their tests are `slow`, as are those
+# marked one by one elsewhere: `make test-fast` (-m "not slow") leaves them out,
+# `make test` runs them.
+SLOW_MODULES = frozenset(
+    {
+        "test_accel.py",
+        "test_camera_response.py",
+        "test_cli.py",
+        "test_colour.py",
+        "test_dark_bins.py",
+        "test_diagnostics.py",
+        "test_direct.py",
+        "test_dispersion.py",
+        "test_experiments.py",
+        "test_experiments_luxcore.py",
+        "test_experiments_mitsuba.py",
+        "test_fit.py",
+        "test_fit_dispersion.py",
+        "test_fit_fluorescence.py",
+        "test_fit_spectral.py",
+        "test_fluorescence.py",
+        "test_front_door.py",
+        "test_fuzz.py",
+        "test_gradients.py",
+        "test_pixel_shadows.py",
+        "test_render.py",
+        "test_spectral_output.py",
+        "test_two_sided.py",
+        "test_view.py",
+        "test_view_browser.py",
+    }
+)
+
+
+@pytest.hookimpl(tryfirst=True)  # before `-m` selects by the markers
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.path.name in SLOW_MODULES:
+            item.add_marker(pytest.mark.slow)

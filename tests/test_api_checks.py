@@ -73,6 +73,7 @@ def test_gaussian_widths_and_float32_values_read_as_written():
     assert str(e.value).endswith("(got -0.1)")  # not -0.10000000149011612
 
 
+@pytest.mark.slow
 def test_the_rules_are_the_schemas(scene, monkeypatch):
     """A bound changed in schema.py is the bound `render` applies."""
     params = sg.replace(scene.params, "camera.fov", 100.0)
@@ -82,6 +83,7 @@ def test_the_rules_are_the_schemas(scene, monkeypatch):
         sg.render(scene, params)
 
 
+@pytest.mark.slow
 def test_valid_values_render_and_transformations_are_not_checked(scene):
     image = sg.render(scene, sg.replace(scene.params, "lights.lamp.intensity", 20.0))
     assert np.isfinite(np.asarray(image)).all()

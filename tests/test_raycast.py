@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from spectralgrad.rays import raycast
 
@@ -34,6 +35,7 @@ def test_skip_and_tmin():
     assert int(hit.index[0]) == 1
 
 
+@pytest.mark.slow
 def test_gradients_of_t_u_v_match_central_differences():
     o0 = np.array([0.21, 0.33, -1.2])
     d0 = np.array([0.1, -0.05, 1.0])
@@ -121,6 +123,7 @@ def _random_soup(seed):
     return jnp.asarray(tri)
 
 
+@pytest.mark.slow
 def test_pinhole_hit_equals_moller_trumbore_everywhere():
     """The edge-function kernel finds the same nearest triangle, t, u and v as the
     general scan, for rays in every direction of the eye's half-space, triangles
@@ -138,6 +141,7 @@ def test_pinhole_hit_equals_moller_trumbore_everywhere():
             np.testing.assert_allclose(np.asarray(p), np.asarray(q), rtol=1e-9, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_pinhole_hit_skips_only_triangles_no_ray_of_the_batch_can_meet():
     """Batches of rays in small windows of the image plane, where most of the
     soup's triangles are skipped (their edge functions are negative over the
@@ -196,6 +200,7 @@ def test_pinhole_rays_through_a_shared_edge_hit():
     assert bool(jnp.all(hit.index >= 0))
 
 
+@pytest.mark.slow
 def test_pinhole_hit_gradients_match_central_differences():
     """Through the eye, the ray directions and the triangles (float64)."""
     forward, right, up = jnp.eye(3)[2], jnp.eye(3)[0], jnp.eye(3)[1]
