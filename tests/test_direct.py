@@ -128,7 +128,8 @@ def test_fluorescent_patch_matches_an_independent_1nm_model(source):
     ref = np.array([_reference_xyz(p, SOURCES[source]) for p in PATCHES.values()])
     # Each source excites one patch; the other's colour is Gaussian tails (1e-10).
     assert ref.max() > 1e-3
-    np.testing.assert_allclose(ours, ref, rtol=2e-3, atol=1e-6 * ref.max())
+    # docs/colour.md: within 5e-4 (measured 2e-4).
+    np.testing.assert_allclose(ours, ref, rtol=5e-4, atol=1e-6 * ref.max())
 
 
 def test_the_reference_can_fail_on_the_bins():
@@ -151,7 +152,7 @@ def test_a_source_below_the_grid_still_excites():
     cfg["materials"]["brightener"]["fluorescence"].update(excitation_width=15.0)
     ours = _pixel_xyz(cfg)[0]
     ref = _reference_xyz(p, dict(center=250.0, width=3.0, peak=1.0))
-    np.testing.assert_allclose(ours, ref, rtol=2e-3)
+    np.testing.assert_allclose(ours, ref, rtol=5e-4)
 
 
 SMALL = {
