@@ -26,7 +26,7 @@ from spectralgrad.passes.camera import project
 from spectralgrad.scene.load import get_by_path
 from spectralgrad.spectra.observer import linear_srgb_to_xyz
 
-from .helpers import plane_scene
+from .helpers import central_difference, plane_scene
 
 with warnings.catch_warnings():
     warnings.filterwarnings("ignore", module=r"colour(\.|$)")
@@ -128,7 +128,8 @@ def test_fluorescent_patch_matches_an_independent_1nm_model(source):
     ref = np.array([_reference_xyz(p, SOURCES[source]) for p in PATCHES.values()])
     # Each source excites one patch; the other's colour is Gaussian tails (1e-10).
     assert ref.max() > 1e-3
-    np.testing.assert_allclose(ours, ref, rtol=2e-3, atol=1e-6 * ref.max())
+    # docs/colour.md: within 5e-4 (measured 2e-4).
+    np.testing.assert_allclose(ours, ref, rtol=5e-4, atol=1e-6 * ref.max())
 
 
 def test_the_reference_can_fail_on_the_bins():
@@ -151,7 +152,7 @@ def test_a_source_below_the_grid_still_excites():
     cfg["materials"]["brightener"]["fluorescence"].update(excitation_width=15.0)
     ours = _pixel_xyz(cfg)[0]
     ref = _reference_xyz(p, dict(center=250.0, width=3.0, peak=1.0))
-    np.testing.assert_allclose(ours, ref, rtol=2e-3)
+    np.testing.assert_allclose(ours, ref, rtol=5e-4)
 
 
 SMALL = {
@@ -199,12 +200,9 @@ def test_image_gradients_through_the_exact_fold_match_float64_central_difference
     grad = np.asarray(jax.jit(jax.grad(loss))(x))
     loss = jax.jit(loss)
     steps = [h for _, h in keys] + [1e-4] * len(bins)
-    for i, h in enumerate(steps):
-        e = np.zeros(x.size)
-        e[i] = h
-        numeric = (float(loss(x + e)) - float(loss(x - e))) / (2 * h)
-        assert grad[i] != 0, i
-        assert abs(grad[i] - numeric) <= 1e-5 * abs(numeric), (i, grad[i], numeric)
+    numeric = central_difference(loss, x, np.array(steps))
+    assert np.all(grad != 0), grad
+    assert np.all(np.abs(grad - numeric) <= 1e-5 * np.abs(numeric)), (grad, numeric)
 
 
 def test_bad_direct_light_names_the_key():
