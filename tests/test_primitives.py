@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from spectralgrad.geometry import shapes as geometry
+from spectralgrad.geometry.mesh import primitive
 
 
 def _faces(kind, **opts):
-    mesh = geometry.primitive(kind, opts, "objects.x")
+    mesh = primitive(kind, opts, "objects.x")
     tri = mesh.vertices[mesh.faces]
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     return mesh, tri, n / np.linalg.norm(n, axis=1, keepdims=True)

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import spectralgrad as sg
-from spectralgrad.geometry import shapes as geometry
+from spectralgrad.geometry.mesh import is_closed, primitive
 from spectralgrad.scene import diagnostics
 from spectralgrad.scene.load import set_by_path
 
@@ -76,8 +76,8 @@ def test_quad_is_two_sided_by_default_and_closed_solids_are_not():
     )
     cube = sg.load_scene(_config(**{"objects.floor.type": "cube"}))
     assert cube.structure.object_two_sided == (False,)
-    assert geometry.is_closed(geometry.primitive("cube", {}, "x"))
-    assert not geometry.is_closed(geometry.primitive("quad", {}, "x"))
+    assert is_closed(primitive("cube", {}, "x"))
+    assert not is_closed(primitive("quad", {}, "x"))
 
 
 @pytest.mark.parametrize("light", [ABOVE, BELOW], ids=["above", "below"])

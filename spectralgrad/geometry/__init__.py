@@ -1,3 +1,3 @@
-"""Geometry: primitive shapes and mesh I/O, transforms, per-triangle texture layout, the
-world's triangle arrays.
+"""Geometry: meshes (primitives and mesh files), transforms (placement, normals, areas),
+per-triangle texture layout, the world's triangle arrays.
 """

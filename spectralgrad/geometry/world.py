@@ -11,7 +11,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from spectralgrad.geometry import shapes as geometry
+from spectralgrad.geometry.transforms import face_normals, transform, transform_normals
 
 __all__ = ["World", "blend_normals", "build_world", "shading_normal"]
 
@@ -19,7 +19,7 @@ __all__ = ["World", "blend_normals", "build_world", "shading_normal"]
 class World(NamedTuple):
     """Triangles in world space.
 
-    - `tri`: (T, 3, 3) vertices in canonical order (see `geometry.canonical_vertex_order`).
+    - `tri`: (T, 3, 3) vertices in canonical order (see `texture.canonical_vertex_order`).
     - `normal`: (T, 3) unit geometric normals (zero for degenerate triangles).
     - `vertex_normals`: (T, 3, 3) unit vertex normals (for smooth shading).
     - `smooth`: (T,) bool, whether a triangle is smooth shaded.
@@ -39,17 +39,15 @@ def build_world(structure, data, params) -> World:
     ):
         p = params["objects"][name]
         local = data["local_tris"][lo:hi].reshape(-1, 3)
-        tris.append(
-            geometry.transform(local, p["position"], p["scale"], p["rotation"]).reshape(-1, 3, 3)
-        )
+        tris.append(transform(local, p["position"], p["scale"], p["rotation"]).reshape(-1, 3, 3))
         if sm:
             vn = data["local_normals"][lo:hi].reshape(-1, 3)
-            vns.append(geometry.transform_normals(vn, p["scale"], p["rotation"]).reshape(-1, 3, 3))
+            vns.append(transform_normals(vn, p["scale"], p["rotation"]).reshape(-1, 3, 3))
         else:
             vns.append(None)
         smooth.append(jnp.full((hi - lo,), sm))
     tri = jnp.concatenate(tris)
-    normal = geometry.face_normals(tri)
+    normal = face_normals(tri)
     vertex_normals = jnp.concatenate(
         [
             vn if vn is not None else jnp.broadcast_to(normal[lo:hi, None], (hi - lo, 3, 3))
@@ -57,12 +55,6 @@ def build_world(structure, data, params) -> World:
         ]
     )
     return World(tri, normal, vertex_normals, jnp.concatenate(smooth))
-
-
-def _normalise(v):
-    sq = jnp.sum(v * v, axis=-1, keepdims=True)
-    ok = sq > 0
-    return jnp.where(ok, v / jnp.sqrt(jnp.where(ok, sq, 1)), 0)
 
 
 def shading_normal(world: World, index, u, v, any_smooth: bool):

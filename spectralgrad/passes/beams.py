@@ -51,7 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from spectralgrad.errors import ConfigError
-from spectralgrad.geometry import shapes as geometry
+from spectralgrad.geometry.transforms import face_areas, normalise
 from spectralgrad.optics import dielectric
 from spectralgrad.rays import raycast
 from spectralgrad.spectra.spectrum import SpectrumSpec, evaluate_spectrum
@@ -254,12 +254,6 @@ def check_dark_bins(structure, params) -> None:
             )
 
 
-def _normalise(v):
-    sq = jnp.sum(v * v, axis=-1, keepdims=True)
-    ok = sq > jnp.finfo(v.dtype).tiny
-    return jnp.where(ok, v / jnp.sqrt(jnp.where(ok, sq, 1)), 0)
-
-
 def _perpendicular(axis, hint):
     """A unit vector perpendicular to `axis`, towards `hint` (any if parallel)."""
     p = hint - jnp.dot(hint, axis) * axis
@@ -267,7 +261,7 @@ def _perpendicular(axis, hint):
     fallback = fallback.astype(axis.dtype)
     q = fallback - jnp.dot(fallback, axis) * axis
     big = jnp.sum(p * p) > 1e-12 * jnp.sum(hint * hint)
-    return _normalise(jnp.where(big, p, q))
+    return normalise(jnp.where(big, p, q))
 
 
 def generate_beam(pattern: str, rays: int, p) -> tuple[jax.Array, jax.Array]:
@@ -287,7 +281,7 @@ def generate_beam(pattern: str, rays: int, p) -> tuple[jax.Array, jax.Array]:
 
     `(origins, directions)`, each (rays, 3), unit directions.
     """
-    axis = _normalise(p["target"] - p["position"])
+    axis = normalise(p["target"] - p["position"])
     dtype = axis.dtype
     u = _perpendicular(axis, p["spread_direction"])
     w = jnp.cross(axis, u)
@@ -312,7 +306,7 @@ def generate_beam(pattern: str, rays: int, p) -> tuple[jax.Array, jax.Array]:
             d = axis[None, :]
     else:
         raise ValueError(f"unknown beam pattern {pattern!r}")
-    d = _normalise(d)
+    d = normalise(d)
     return jnp.broadcast_to(p["position"], d.shape), d
 
 
@@ -527,7 +521,7 @@ def trace(structure, data, world, n_table, origins, dirs, column, power, bounces
 def _texel_area(data, world):
     """(T,) world area of one texel of each triangle (its parallelogram / texel count)."""
     cells = (data["res_s"] * data["res_t"]).astype(world.tri.dtype)
-    return 2 * geometry.face_areas(world.tri) / cells
+    return 2 * face_areas(world.tri) / cells
 
 
 def splat_weights(data, index, u, v, sigma: float):

@@ -21,7 +21,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from spectralgrad.geometry import shapes as geometry
+from spectralgrad.geometry.texture import texel_coordinates, texel_corners
+from spectralgrad.geometry.transforms import normalise
 from spectralgrad.geometry.world import World, blend_normals, shading_normal
 from spectralgrad.optics import dielectric
 from spectralgrad.passes.lightmap import Lightmap
@@ -38,16 +39,10 @@ __all__ = [
 ]
 
 
-def _normalise(v):
-    sq = jnp.sum(v * v, axis=-1, keepdims=True)
-    ok = sq > 0
-    return jnp.where(ok, v / jnp.sqrt(jnp.where(ok, sq, 1)), 0)
-
-
 def camera_basis(cam):
     """(forward, right, up) unit vectors of a camera's parameters."""
-    forward = _normalise(cam["look_at"] - cam["position"])
-    right = _normalise(jnp.cross(forward, cam["up"]))
+    forward = normalise(cam["look_at"] - cam["position"])
+    right = normalise(jnp.cross(forward, cam["up"]))
     up = jnp.cross(right, forward)
     return forward, right, up
 
@@ -93,7 +88,7 @@ def _to_plane(px, py, width: int, height: int, cam):
 def _rays(x, y, basis, eye):
     """Origins and unit directions of the rays through image-plane points `x`, `y`."""
     forward, right, up = basis
-    d = _normalise(forward + x[:, None] * right + y[:, None] * up)
+    d = normalise(forward + x[:, None] * right + y[:, None] * up)
     return jnp.broadcast_to(eye, d.shape), d
 
 
@@ -163,7 +158,7 @@ def _shade_hit(structure, data, params, world, lightmap, folded, origins, dirs, 
     """XYZ of the surface each ray hits (0 where it hits nothing)."""
     idx = jnp.where(hit.valid, hit.index, 0)
     tex = _texture_index(structure, data, world, idx, [dirs[:, c] for c in range(3)])
-    ti, tw = geometry.texel_coordinates(_texture_layout(structure, data), tex, hit.u, hit.v)
+    ti, tw = texel_coordinates(_texture_layout(structure, data), tex, hit.u, hit.v)
     xyz = jnp.einsum("rk,rkc->rc", tw, lightmap.xyz[ti])
     if structure.any_specular and structure.light_count:
         xyz = xyz + _specular(
@@ -597,7 +592,7 @@ def edge_pixels(index, tri, cam):
     """(H, W) bool: the pixels the adaptive camera pass supersamples.
 
     **Arguments:** `index`, (H, W) int: the surface each pixel centre sees
-    (`geometry.surface_ids` of its nearest triangle; -1 for none); `tri`, (T,
+    (`texture.surface_ids` of its nearest triangle; -1 for none); `tri`, (T,
     3, 3) world triangles; the camera's parameters.
 
     A pixel is flagged where its surface differs from one of its 8 neighbours'
@@ -722,7 +717,7 @@ def _pinhole_shader(structure, data, params, world, lightmap, folded, cull: int,
         hit = raycast.pinhole_hit(eye, basis, x, y, d, world.tri, structure.ray_eps, candidates)
         idx = jnp.where(hit.valid, hit.index, 0)
         tex = _texture_index(structure, data, world, idx, [d[:, c] for c in range(3)])
-        row0, rs, fu, fv = geometry.texel_corners(layout, tex, hit.u, hit.v)
+        row0, rs, fu, fv = texel_corners(layout, tex, hit.u, hit.v)
         valid = hit.valid
         fu0, fv0 = jnp.where(valid, 1 - fu, 0), 1 - fv
         corners = ((row0, fu0 * fv0), (row0 + 1, fu * fv0), (row0 + rs, fu0 * fv))

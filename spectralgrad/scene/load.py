@@ -31,7 +31,14 @@ import numpy as np
 
 from spectralgrad.config import schema
 from spectralgrad.errors import ConfigError, suggest
-from spectralgrad.geometry import shapes as geometry
+from spectralgrad.geometry.mesh import is_closed, load_mesh, primitive
+from spectralgrad.geometry.texture import (
+    TexelBudgetError,
+    canonical_vertex_order,
+    surface_ids,
+    texture_layout,
+)
+from spectralgrad.geometry.transforms import transform
 from spectralgrad.optics import dielectric
 from spectralgrad.passes.beams import OpticsStructure, beam_params, dark_bins
 from spectralgrad.rays import accel
@@ -577,10 +584,10 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
         where = f"objects.{name}"
         if obj["type"] == "mesh":
             path = (base_dir / obj["file"]).resolve()
-            mesh = geometry.load_mesh(path, f"{where}.file")
+            mesh = load_mesh(path, f"{where}.file")
         else:
             opts = {"apex_angle": obj["apex_angle"]} if obj["type"] == "prism" else {}
-            mesh = geometry.primitive(obj["type"], opts, where)
+            mesh = primitive(obj["type"], opts, where)
         groups = set(mesh.face_groups)
         for g in obj["face_materials"]:
             if g not in groups:
@@ -595,12 +602,12 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
             "rotation": vec(obj["rotation"]),
         }
         world = np.asarray(
-            geometry.transform(
+            transform(
                 local.reshape(-1, 3), vec(obj["position"]), vec(obj["scale"]), vec(obj["rotation"])
             )
         ).reshape(-1, 3, 3)
         _check_extent(world, where, dtype)
-        order = geometry.canonical_vertex_order(world)
+        order = canonical_vertex_order(world)
         rows = np.arange(len(local))[:, None]
         tris.append((local[rows, order], world[rows, order]))
         normals.append(vn[rows, order])
@@ -612,7 +619,7 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
         start += len(local)
         two = obj["two_sided"]
         if two is None:
-            two = obj["type"] == "quad" or (obj["type"] == "mesh" and not geometry.is_closed(mesh))
+            two = obj["type"] == "quad" or (obj["type"] == "mesh" and not is_closed(mesh))
         two_sided.append(bool(two))
         density, cap = _texel_settings(r, obj)
         tri_density.append(np.full(len(local), density))
@@ -627,13 +634,13 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
     glass_material = np.asarray([m["type"] == "dielectric" for m in cfg["materials"].values()])
     glass_tri = glass_material[np.asarray(tri_material, np.int64)]
     try:
-        layout = geometry.texture_layout(
+        layout = texture_layout(
             world_tris,
             np.concatenate(tri_density),
             np.where(glass_tri, 2, np.concatenate(tri_max_res)),
             max_texels=machine_memory_bytes() // (2 * LAYOUT_BYTES_PER_TEXEL),
         )
-    except geometry.TexelBudgetError as e:
+    except TexelBudgetError as e:
         need = e.count * LAYOUT_BYTES_PER_TEXEL
         raise ConfigError(
             "render.texel_density",
@@ -651,9 +658,7 @@ def load_scene(source, overrides: list[tuple[str, Any]] | None = None) -> Scene:
     response = observer.load_response(cfg["camera"]["response"], base_dir)
     fold_matrix, to_output = observer.render_matrices(response, grid, cfg["output"]["spectral"])
     tri_object = np.concatenate([np.full(b - a, k) for k, (a, b) in enumerate(slices)])
-    surface = geometry.surface_ids(
-        local_tris, tri_object * len(material_index) + np.asarray(tri_material)
-    )
+    surface = surface_ids(local_tris, tri_object * len(material_index) + np.asarray(tri_material))
     data = {
         "surface": surface,
         "local_tris": local_tris.astype(dtype),
