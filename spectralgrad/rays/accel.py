@@ -90,6 +90,58 @@ def cluster_bounds(clusters, tri):
     return lo, hi
 
 
+def _packets(x, packet: int, n_packets: int, pad: int):
+    """(R, ...) rows as (n_packets, packet, ...), padded with copies of the first row."""
+    if pad:
+        x = jnp.concatenate([x, jnp.broadcast_to(x[:1], (pad,) + x.shape[1:])])
+    return x.reshape((n_packets, packet) + x.shape[1:])
+
+
+def _cone_order(o, d, centre, radius, tiny):
+    """The clusters a packet may hit, nearest first: `(order, count)`.
+
+    The packet is taken as a fat cone: origins within `r_o` of their mean `o_c`,
+    directions within `theta` of their mean axis. A cluster's bounding sphere
+    (`centre`, `radius`) that no such ray can reach is culled for the whole packet
+    at O(1) cost per cluster. Row 0 is left out: it is always tested first.
+
+    **Returns:**
+
+    `order`, (C,) cluster indices with the `count` touched ones first, by the
+    distance along the axis to their bounding sphere.
+    """
+    o_c = o.mean(axis=0)
+    r_o = jnp.sqrt(jnp.max(jnp.sum((o - o_c) ** 2, axis=-1)))
+    dn = d / jnp.linalg.norm(d, axis=-1, keepdims=True)
+    axis = dn.mean(axis=0)
+    axis = axis / jnp.maximum(jnp.linalg.norm(axis), tiny)
+    cos_t = jnp.min(dn @ axis)
+    wide = cos_t <= 1e-3
+    tan_t = jnp.sqrt(jnp.maximum(1 - cos_t**2, 0)) / jnp.where(wide, 1, cos_t)
+    v = centre - o_c
+    along = v @ axis
+    perp = jnp.linalg.norm(v - along[:, None] * axis, axis=-1)
+    ahead = along + radius + r_o >= 0
+    inside = perp <= r_o + radius + tan_t * (jnp.maximum(along + radius, 0) + r_o)
+    touched = (wide | (ahead & inside)).at[0].set(False)  # row 0 is always tested
+    order = jnp.argsort(jnp.where(touched, along - radius, jnp.inf))
+    return order, touched.sum()
+
+
+def _box_reached(lo, hi, o, inv_d, tmin, tmax, best_t):
+    """(P,) whether each ray's segment `(tmin, min(tmax, best_t))` meets the box `[lo, hi]`."""
+    t1 = (lo - o) * inv_d
+    t2 = (hi - o) * inv_d
+    tnear = jnp.minimum(t1, t2).max(-1)
+    tfar = jnp.maximum(t1, t2).min(-1)
+    return (tnear <= tfar) & (tfar > tmin) & (tnear < tmax) & (tnear < best_t)
+
+
+def _cluster_triangles(tri, ids):
+    """(K, 3, 3) a cluster's triangles; zero (degenerate, never hit) where `ids` pads."""
+    return jnp.where((ids >= 0)[:, None, None], tri[jnp.maximum(ids, 0)], 0)
+
+
 def search(
     origin,
     direction,
@@ -105,6 +157,10 @@ def search(
     packet: int = PACKET_SIZE,
 ):
     """Run `kernel` over the clusters each packet of rays can hit.
+
+    Per packet: row 0 (the largest triangles) first, then every cluster the packet's
+    cone touches (`_cone_order`), nearest first, skipping those whose box lies
+    beyond every ray's current hit, until `done_of`.
 
     **Arguments:**
 
@@ -128,38 +184,13 @@ def search(
     tmax = jnp.broadcast_to(jnp.asarray(tmax, origin.dtype), (n,))
     n_packets = -(-n // packet)
     pad = n_packets * packet - n
-
-    def split(x):
-        if pad:
-            x = jnp.concatenate([x, jnp.broadcast_to(x[:1], (pad,) + x.shape[1:])])
-        return x.reshape((n_packets, packet) + x.shape[1:])
-
     tiny = jnp.asarray(1e-30, origin.dtype)
-
     centre = 0.5 * (lo + hi)
     radius = 0.5 * jnp.linalg.norm(hi - lo, axis=-1)
 
     def one(args):
         o, d, tm, extra = args
-        # The packet as a fat cone: origins within r_o of o_c, directions within
-        # theta of the axis. A cluster's bounding sphere that no such ray can
-        # reach is culled for the whole packet at O(1) cost per cluster.
-        o_c = o.mean(axis=0)
-        r_o = jnp.sqrt(jnp.max(jnp.sum((o - o_c) ** 2, axis=-1)))
-        dn = d / jnp.linalg.norm(d, axis=-1, keepdims=True)
-        axis = dn.mean(axis=0)
-        axis = axis / jnp.maximum(jnp.linalg.norm(axis), tiny)
-        cos_t = jnp.min(dn @ axis)
-        wide = cos_t <= 1e-3
-        tan_t = jnp.sqrt(jnp.maximum(1 - cos_t**2, 0)) / jnp.where(wide, 1, cos_t)
-        v = centre - o_c
-        along = v @ axis
-        perp = jnp.linalg.norm(v - along[:, None] * axis, axis=-1)
-        ahead = along + radius + r_o >= 0
-        inside = perp <= r_o + radius + tan_t * (jnp.maximum(along + radius, 0) + r_o)
-        touched = (wide | (ahead & inside)).at[0].set(False)  # row 0 is always tested
-        order = jnp.argsort(jnp.where(touched, along - radius, jnp.inf))
-        count = touched.sum()
+        order, count = _cone_order(o, d, centre, radius, tiny)
         inv_d = 1.0 / jnp.where(d == 0, tiny, d)
 
         def cond(state):
@@ -169,24 +200,21 @@ def search(
         def body(state):
             j, carry = state
             c = order[j]
-            t1 = (lo[c] - o) * inv_d
-            t2 = (hi[c] - o) * inv_d
-            tnear = jnp.minimum(t1, t2).max(-1)
-            tfar = jnp.maximum(t1, t2).min(-1)
-            reach = (tnear <= tfar) & (tfar > tmin) & (tnear < tm) & (tnear < best_t_of(carry))
+            reach = _box_reached(lo[c], hi[c], o, inv_d, tmin, tm, best_t_of(carry))
 
             def run(carry):
                 ids = clusters[c]
-                tri_c = jnp.where((ids >= 0)[:, None, None], tri[jnp.maximum(ids, 0)], 0)
-                return kernel(o, d, extra, tri_c, ids, carry)
+                return kernel(o, d, extra, _cluster_triangles(tri, ids), ids, carry)
 
             return j + 1, jax.lax.cond(jnp.any(reach), run, lambda carry: carry, carry)
 
         ids = clusters[0]
-        tri_0 = jnp.where((ids >= 0)[:, None, None], tri[jnp.maximum(ids, 0)], 0)
-        carry = kernel(o, d, extra, tri_0, ids, init(packet))
+        carry = kernel(o, d, extra, _cluster_triangles(tri, ids), ids, init(packet))
         _, carry = jax.lax.while_loop(cond, body, (jnp.int32(0), carry))
         return carry
+
+    def split(x):
+        return _packets(x, packet, n_packets, pad)
 
     extra = tuple(split(x) for x in per_ray)
     out = jax.lax.map(one, (split(origin), split(direction), split(tmax), extra))
