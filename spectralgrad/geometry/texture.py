@@ -149,21 +149,7 @@ def texture_layout(
 
     The `TextureLayout`.
     """
-    tri = np.asarray(tri_world, dtype=np.float64)
-    if tri.ndim != 3 or tri.shape[1:] != (3, 3):
-        raise ValueError(f"triangles must have shape (T, 3, 3), got {tri.shape}")
-    if not np.isfinite(tri).all():
-        raise ValueError("triangles must be finite")
-    density = _per_triangle(density, len(tri), "texel density")
-    bad = ~(np.isfinite(density) & (density > 0))
-    if bad.any():
-        raise ValueError(f"texel density must be positive and finite, got {density[bad][0]:g}")
-    max_res = _per_triangle(max_res, len(tri), "max_res")
-    top = np.iinfo(np.int32).max
-    bad = ~(np.isfinite(max_res) & (max_res == np.round(max_res)) & (max_res >= 2))
-    bad |= max_res > top
-    if bad.any():
-        raise ValueError(f"max_res must be an integer from 2 to {top}, got {max_res[bad][0]:g}")
+    tri, density, max_res = _layout_arguments(tri_world, density, max_res)
     e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
     len1, len2 = np.linalg.norm(e1, axis=-1), np.linalg.norm(e2, axis=-1)
     res_s = np.clip(np.ceil(len1 * density), 2, max_res).astype(np.int32)
@@ -183,6 +169,26 @@ def texture_layout(
     texel_s = (local % rs + 0.5) / rs
     texel_t = (local // rs + 0.5) / rt
     return TextureLayout(res_s, res_t, offset, texel_tri, texel_s, texel_t)
+
+
+def _layout_arguments(tri_world, density, max_res) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`texture_layout`'s arguments checked, as float64 `(T, 3, 3)`, `(T,)` and `(T,)`."""
+    tri = np.asarray(tri_world, dtype=np.float64)
+    if tri.ndim != 3 or tri.shape[1:] != (3, 3):
+        raise ValueError(f"triangles must have shape (T, 3, 3), got {tri.shape}")
+    if not np.isfinite(tri).all():
+        raise ValueError("triangles must be finite")
+    density = _per_triangle(density, len(tri), "texel density")
+    bad = ~(np.isfinite(density) & (density > 0))
+    if bad.any():
+        raise ValueError(f"texel density must be positive and finite, got {density[bad][0]:g}")
+    max_res = _per_triangle(max_res, len(tri), "max_res")
+    top = np.iinfo(np.int32).max
+    bad = ~(np.isfinite(max_res) & (max_res == np.round(max_res)) & (max_res >= 2))
+    bad |= max_res > top
+    if bad.any():
+        raise ValueError(f"max_res must be an integer from 2 to {top}, got {max_res[bad][0]:g}")
+    return tri, density, max_res
 
 
 class TexelBudgetError(ValueError):
