@@ -420,8 +420,8 @@ def traced_centroid(config, glass, n, width, height, rays=4096) -> tuple[float, 
     tells which renderer's image sits off the geometry. Same pixel convention as
     `centroid`.
     """
+    from spectralgrad.io.beam_paths import trace_paths
     from spectralgrad.passes import camera
-    from spectralgrad.passes.paths import trace_paths
 
     scene = sg.load_scene(
         config,

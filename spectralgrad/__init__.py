@@ -45,7 +45,7 @@ _PUBLIC = {
     "load_scene": "scene.load",
     "replace": "scene.load",
     "WavelengthGrid": "spectra.spectrum",
-    "trace_paths": "passes.paths",
+    "trace_paths": "io.beam_paths",
     "view": "viewer",
 }
 

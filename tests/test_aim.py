@@ -15,7 +15,7 @@ import pytest
 
 import spectralgrad as sg
 from spectralgrad.cli.main import main
-from spectralgrad.passes.paths import trace_paths
+from spectralgrad.io.beam_paths import trace_paths
 from spectralgrad.scene.aim import aim_beam
 from spectralgrad.scene.load import load_config, set_by_path
 

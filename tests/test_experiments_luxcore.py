@@ -20,8 +20,8 @@ import pytest
 import spectralgrad as sg
 from spectralgrad.errors import ConfigError
 from spectralgrad.geometry.world import build_world
+from spectralgrad.io.beam_paths import trace_paths
 from spectralgrad.passes import beams
-from spectralgrad.passes.paths import trace_paths
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 

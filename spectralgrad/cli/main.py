@@ -174,7 +174,7 @@ def _info(args) -> int:
 def _trace(args) -> int:
     from spectralgrad.cli.progress import Progress
     from spectralgrad.io import images as io
-    from spectralgrad.passes.paths import trace_paths, write_paths
+    from spectralgrad.io.beam_paths import trace_paths, write_paths
     from spectralgrad.scene.load import check_memory, load_scene
 
     progress = Progress(args.quiet)

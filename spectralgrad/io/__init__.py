@@ -1,1 +1,1 @@
-"""Image input and output."""
+"""Image input and output, and the export of beam paths."""

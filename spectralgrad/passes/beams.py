@@ -42,6 +42,7 @@ parameters, geometry and the beam.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -67,6 +68,7 @@ __all__ = [
     "beam_rays",
     "Deposit",
     "trace",
+    "trace_beam",
     "splat_weights",
     "splat",
     "median_filter",
@@ -420,8 +422,129 @@ def _material_mask(structure) -> tuple[np.ndarray, np.ndarray]:
     )
 
 
+class _Surfaces(NamedTuple):
+    """What a bounce of `trace` reads of the scene: constant over the bounces.
+
+    - `tri`, `normal`: the world's triangles and geometric normals.
+    - `tri_material`: (T,) each triangle's material; `dielectric`, `fresnel`: (M,)
+      whether a material is a dielectric and whether its transmission is Fresnel
+      weighted.
+    - `n_table`: (M, W) indices; `column`: (P,) each ray's column of `n_table`.
+    - `eps`: the ray offset of `raycast.nearest_hit`.
+    """
+
+    tri: jax.Array
+    normal: jax.Array
+    tri_material: jax.Array
+    dielectric: jax.Array
+    fresnel: jax.Array
+    n_table: jax.Array
+    column: jax.Array
+    eps: float
+
+
+class _Path(NamedTuple):
+    """Every ray-wavelength between two surfaces: the carry of `trace`'s scan.
+
+    - `origin`, `direction`: (P, 3) where each ray leaves its last surface.
+    - `power`: (P,) the power it carries; `transmittance`: (P,) the product of the
+      Fresnel transmittances so far.
+    - `alive`: (P,) whether it is still travelling; `last`: (P,) the triangle it
+      leaves (-1 at the source), skipped by the next intersection.
+    - `deposit`: the `Deposit` so far.
+    """
+
+    origin: jax.Array
+    direction: jax.Array
+    power: jax.Array
+    transmittance: jax.Array
+    alive: jax.Array
+    last: jax.Array
+    deposit: Deposit
+
+
+def _start(origins, dirs, power) -> _Path:
+    """The paths at their source: alive, full transmittance, nothing deposited."""
+    n, dtype = origins.shape[0], origins.dtype
+    zero = jnp.zeros((n,), dtype)
+    dep0 = Deposit(jnp.full((n,), -1, jnp.int32), zero, zero, zero, jnp.ones((n,), dtype))
+    last = jnp.full((n,), -1, jnp.int32)
+    return _Path(origins, dirs, power, jnp.ones((n,), dtype), jnp.ones((n,), bool), last, dep0)
+
+
+def _bounce(surfaces: _Surfaces, bounces: int, path: _Path, b) -> tuple[_Path, Events]:
+    """Carry every path to its next surface and act there (bounce `b` of `trace`)."""
+    o, d, pw, trans, alive = path.origin, path.direction, path.power, path.transmittance, path.alive
+    dep = path.deposit
+    n = o.shape[0]
+    hit = raycast.nearest_hit(o, d, surfaces.tri, surfaces.eps, skip=path.last)
+    idx = jnp.where(hit.valid, hit.index, 0)
+    m = surfaces.tri_material[idx]
+    point = o + hit.t[:, None] * d
+    normal = surfaces.normal[idx]
+    diel = surfaces.dielectric[m] & hit.valid & alive
+    allowed = b < bounces
+    act = dielectric.interact(d, normal, surfaces.n_table[m, surfaces.column], surfaces.fresnel[m])
+    passes = diel & allowed
+    absorb = hit.valid & alive & ~surfaces.dielectric[m]
+    front = jnp.sum(d * normal, axis=-1) < 0
+    give = absorb & front
+    escape = alive & ~hit.valid
+    kind = jnp.full((n,), _NONE, jnp.int8)
+    kind = jnp.where(passes, jnp.where(act.tir, _TIR, _REFRACT), kind)
+    kind = jnp.where(diel & ~allowed, _LIMIT, kind)
+    kind = jnp.where(absorb, _ABSORB, kind)
+    kind = jnp.where(escape, _ESCAPE, kind)
+    new_d = jnp.where(passes[:, None], act.direction, d)
+    t_here = jnp.where(passes, act.transmittance, 1)
+    new_pw = pw * t_here
+    new_dep = Deposit(
+        index=jnp.where(give, hit.index, dep.index),
+        u=jnp.where(give, hit.u, dep.u),
+        v=jnp.where(give, hit.v, dep.v),
+        power=jnp.where(give, pw, dep.power),
+        transmittance=jnp.where(alive, trans * t_here, trans),
+    )
+    record = Events(
+        kind=kind,
+        index=jnp.where(hit.valid & alive, hit.index, -1),
+        point=point,
+        normal=normal,
+        incoming=d,
+        outgoing=jnp.where(passes[:, None], act.direction, 0),
+        n1=jnp.where(diel, act.n1, 1),
+        n2=jnp.where(diel, act.n2, 1),
+        power=jnp.where(passes, new_pw, jnp.where(give, pw, 0)),
+    )
+    return _Path(point, new_d, new_pw, trans * t_here, passes, hit.index, new_dep), record
+
+
+def _idle(path: _Path, b) -> tuple[_Path, Events]:
+    """A bounce once every path has ended: nothing to trace, and an empty record."""
+    o, d = path.origin, path.direction
+    n, dtype = o.shape[0], o.dtype
+    zero_v = jnp.zeros_like(o)
+    record = Events(
+        kind=jnp.full((n,), _NONE, jnp.int8),
+        index=jnp.full((n,), -1, jnp.int32),
+        point=o,
+        normal=zero_v,
+        incoming=d,
+        outgoing=zero_v,
+        n1=jnp.ones((n,), dtype),
+        n2=jnp.ones((n,), dtype),
+        power=jnp.zeros((n,), dtype),
+    )
+    return path, record
+
+
 def trace(structure, data, world, n_table, origins, dirs, column, power, bounces: int):
     """Trace ray-wavelengths through dielectrics to the first other surface (pure).
+
+    Each of `bounces + 1` steps carries every ray to its next surface
+    (`raycast.nearest_hit`): at a dielectric it refracts or is totally internally
+    reflected (`dielectric.interact`), at any other surface it ends and, on the lit
+    side, deposits its power. Once no ray is alive, the remaining steps are skipped.
 
     **Arguments:**
 
@@ -438,84 +561,48 @@ def trace(structure, data, world, n_table, origins, dirs, column, power, bounces
     `(Deposit, Events)`.
     """
     dielectric_mask, fresnel_mask = (jnp.asarray(a) for a in _material_mask(structure))
-    tri_material = data["tri_material"]
-    eps = structure.ray_eps
-    n = origins.shape[0]
-    dtype = origins.dtype
+    surfaces = _Surfaces(
+        world.tri,
+        world.normal,
+        data["tri_material"],
+        dielectric_mask,
+        fresnel_mask,
+        n_table,
+        column,
+        structure.ray_eps,
+    )
 
-    def step(carry, b):
-        o, d, pw, trans, alive, last, dep = carry
-        hit = raycast.nearest_hit(o, d, world.tri, eps, skip=last)
-        idx = jnp.where(hit.valid, hit.index, 0)
-        m = tri_material[idx]
-        point = o + hit.t[:, None] * d
-        normal = world.normal[idx]
-        diel = dielectric_mask[m] & hit.valid & alive
-        allowed = b < bounces
-        act = dielectric.interact(d, normal, n_table[m, column], fresnel_mask[m])
-        passes = diel & allowed
-        absorb = hit.valid & alive & ~dielectric_mask[m]
-        front = jnp.sum(d * normal, axis=-1) < 0
-        give = absorb & front
-        escape = alive & ~hit.valid
-        kind = jnp.full((n,), _NONE, jnp.int8)
-        kind = jnp.where(passes, jnp.where(act.tir, _TIR, _REFRACT), kind)
-        kind = jnp.where(diel & ~allowed, _LIMIT, kind)
-        kind = jnp.where(absorb, _ABSORB, kind)
-        kind = jnp.where(escape, _ESCAPE, kind)
-        new_d = jnp.where(passes[:, None], act.direction, d)
-        t_here = jnp.where(passes, act.transmittance, 1)
-        new_pw = pw * t_here
-        new_dep = Deposit(
-            index=jnp.where(give, hit.index, dep.index),
-            u=jnp.where(give, hit.u, dep.u),
-            v=jnp.where(give, hit.v, dep.v),
-            power=jnp.where(give, pw, dep.power),
-            transmittance=jnp.where(alive, trans * t_here, trans),
-        )
-        record = Events(
-            kind=kind,
-            index=jnp.where(hit.valid & alive, hit.index, -1),
-            point=point,
-            normal=normal,
-            incoming=d,
-            outgoing=jnp.where(passes[:, None], act.direction, 0),
-            n1=jnp.where(diel, act.n1, 1),
-            n2=jnp.where(diel, act.n2, 1),
-            power=jnp.where(passes, new_pw, jnp.where(give, pw, 0)),
-        )
-        carry = (point, new_d, new_pw, trans * t_here, passes, hit.index, new_dep)
-        return carry, record
-
-    def idle(carry, b):
-        # Every ray has ended: nothing to trace, and an empty record.
-        o, d = carry[0], carry[1]
-        zero_v = jnp.zeros_like(o)
-        record = Events(
-            kind=jnp.full((n,), _NONE, jnp.int8),
-            index=jnp.full((n,), -1, jnp.int32),
-            point=o,
-            normal=zero_v,
-            incoming=d,
-            outgoing=zero_v,
-            n1=jnp.ones((n,), dtype),
-            n2=jnp.ones((n,), dtype),
-            power=jnp.zeros((n,), dtype),
-        )
-        return carry, record
-
-    def maybe_step(carry, b):
+    def step(path, b):
         # A prism's rays end on a wall after two refractions: the remaining
         # bounces are skipped once no ray is alive (differentiable; under `vmap`
         # both branches run).
-        return jax.lax.cond(jnp.any(carry[4]), step, idle, carry, b)
+        return jax.lax.cond(
+            jnp.any(path.alive), functools.partial(_bounce, surfaces, bounces), _idle, path, b
+        )
 
-    zero = jnp.zeros((n,), dtype)
-    dep0 = Deposit(jnp.full((n,), -1, jnp.int32), zero, zero, zero, jnp.ones((n,), dtype))
-    last = jnp.full((n,), -1, jnp.int32)
-    init = (origins, dirs, power, jnp.ones((n,), dtype), jnp.ones((n,), bool), last, dep0)
-    carry, events = jax.lax.scan(maybe_step, init, jnp.arange(bounces + 1))
-    return carry[-1], events
+    path, events = jax.lax.scan(step, _start(origins, dirs, power), jnp.arange(bounces + 1))
+    return path.deposit, events
+
+
+def trace_beam(structure, data, params, world, b: int, wavelengths, bins):
+    """Trace every ray of beam `b` at the given wavelengths (pure).
+
+    **Arguments:**
+
+    - `world`: the scene's `World`; `b`: the beam's index (static).
+    - `wavelengths`, `bins`: (W,) the wavelengths traced and the bin of each
+      (as for `beam_rays`).
+
+    **Returns:**
+
+    `(column, power, Deposit, Events)` over `rays * W` ray-wavelengths, ray-major:
+    each one's index into `wavelengths`, its emitted power, and `trace`'s result.
+    """
+    origins, dirs, column, power = beam_rays(structure, data, params, b, wavelengths, bins)
+    n_table = dielectric.index_table(structure, params, wavelengths)
+    bounces = structure.optics.beam_bounces[b]
+    dep, events = trace(structure, data, world, n_table, origins, dirs, column, power, bounces)
+    return column, power, dep, events
 
 
 def _texel_area(data, world):
@@ -654,11 +741,7 @@ def beam_light(structure, data, params, world, folded):
         if not traced:  # a beam dark in every bin emits nothing
             continue
         wl, bins = sample_wavelengths(data["edges"], o.beam_samples[b], traced)
-        origins, dirs, column, power = beam_rays(structure, data, params, b, wl, bins)
-        n_table = dielectric.index_table(structure, params, wl)
-        dep, _ = trace(
-            structure, data, world, n_table, origins, dirs, column, power, o.beam_bounces[b]
-        )
+        column, _, dep, _ = trace_beam(structure, data, params, world, b, wl, bins)
         safe = jnp.where(dep.index >= 0, dep.index, 0)
         m = data["tri_material"][safe]
         # Irradiance per nm: the observer's response takes bin-averaged spectral densities.

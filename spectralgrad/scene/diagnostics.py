@@ -205,7 +205,7 @@ def _camera_warnings(scene) -> list[tuple[type, str]]:
 
 
 def _beam_warnings(scene) -> list[tuple[type, str]]:
-    from spectralgrad.passes.paths import trace_paths
+    from spectralgrad.io.beam_paths import trace_paths
 
     s = scene.structure
     if not s.optics.beam_names:

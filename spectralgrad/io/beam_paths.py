@@ -1,6 +1,8 @@
-"""Exporting beam paths: every ray of every beam, at each bin's central wavelength.
+"""Beam paths for export: every ray of every beam, at each bin's central wavelength.
 
-`trace_paths(scene)` returns a JSON-ready dict; `spectralgrad trace` writes it.
+The beam pass (`passes.beams`) traces the rays; this module turns its per-bounce
+records into paths a person or another program reads. `trace_paths(scene)`
+returns a JSON-ready dict; `spectralgrad trace` writes it (`write_paths`).
 Each path is one beam ray at one wavelength with its emitted power and its list
 of events, each with the point, the surface's name, its outward normal, the
 incoming and outgoing unit directions, the indices `n1` (incoming side) and `n2`
@@ -28,21 +30,18 @@ import jax.numpy as jnp
 import numpy as np
 
 from spectralgrad.geometry.world import build_world
-from spectralgrad.optics import dielectric
 from spectralgrad.passes import beams
 
 __all__ = ["trace_paths", "write_paths"]
 
 
 def _trace_beam(structure, data, params, b: int):
+    """Beam `b` traced at every bin's centre: `(wavelength, bin, power, Deposit, Events)`."""
     world = build_world(structure, data, params)
     edges = data["edges"]
     wl = 0.5 * (edges[:-1] + edges[1:])
     bins = jnp.arange(wl.shape[0], dtype=jnp.int32)
-    origins, dirs, column, power = beams.beam_rays(structure, data, params, b, wl, bins)
-    n_table = dielectric.index_table(structure, params, wl)
-    bounces = structure.optics.beam_bounces[b]
-    dep, ev = beams.trace(structure, data, world, n_table, origins, dirs, column, power, bounces)
+    column, power, dep, ev = beams.trace_beam(structure, data, params, world, b, wl, bins)
     return wl[column], column, power, dep, ev
 
 
@@ -51,6 +50,31 @@ _trace_jit = jax.jit(_trace_beam, static_argnums=(0, 3))
 
 def _vec(x):
     return [float(c) for c in x]
+
+
+def _events(ev, r: int, names) -> list[dict]:
+    """Path `r`'s events (see the module docstring), up to its first `none` record."""
+    events = []
+    for k in range(ev.kind.shape[0]):
+        kind = beams.EVENT_KINDS[int(ev.kind[k, r])]
+        if kind == "none":
+            break
+        hit = kind != "escape"
+        goes_on = kind in ("refract", "total_internal_reflection")
+        events.append(
+            {
+                "kind": kind,
+                "point": _vec(ev.point[k, r]) if hit else None,
+                "surface": names[int(ev.index[k, r])] if hit else None,
+                "normal": _vec(ev.normal[k, r]) if hit else None,
+                "incoming": _vec(ev.incoming[k, r]),
+                "outgoing": _vec(ev.outgoing[k, r]) if goes_on else None,
+                "n1": float(ev.n1[k, r]),
+                "n2": float(ev.n2[k, r]) if kind != "absorb" else None,
+                "power": float(ev.power[k, r]),
+            }
+        )
+    return events
 
 
 def trace_paths(scene, params=None) -> dict:
@@ -81,26 +105,6 @@ def trace_paths(scene, params=None) -> dict:
         ev = jax.tree_util.tree_map(np.asarray, ev)
         per_ray = s.grid.bins
         for r in range(len(wl)):
-            events = []
-            for k in range(ev.kind.shape[0]):
-                kind = beams.EVENT_KINDS[int(ev.kind[k, r])]
-                if kind == "none":
-                    break
-                hit = kind != "escape"
-                goes_on = kind in ("refract", "total_internal_reflection")
-                events.append(
-                    {
-                        "kind": kind,
-                        "point": _vec(ev.point[k, r]) if hit else None,
-                        "surface": names[int(ev.index[k, r])] if hit else None,
-                        "normal": _vec(ev.normal[k, r]) if hit else None,
-                        "incoming": _vec(ev.incoming[k, r]),
-                        "outgoing": _vec(ev.outgoing[k, r]) if goes_on else None,
-                        "n1": float(ev.n1[k, r]),
-                        "n2": float(ev.n2[k, r]) if kind != "absorb" else None,
-                        "power": float(ev.power[k, r]),
-                    }
-                )
             paths.append(
                 {
                     "beam": name,
@@ -109,7 +113,7 @@ def trace_paths(scene, params=None) -> dict:
                     "wavelength": float(wl[r]),
                     "power": float(power[r]),
                     "deposited_power": float(dep.power[r]),
-                    "events": events,
+                    "events": _events(ev, r, names),
                 }
             )
     return {"wavelength_unit": "nm", "beams": out_beams, "paths": paths}
