@@ -1,99 +1,133 @@
-"""Small PNG plots drawn with PIL (matplotlib is not a dependency).
+"""The experiments' figures: log-log time-against-error plots (matplotlib) and image strips.
 
-Used by the experiments for log-log time-against-error charts and image strips.
+Plots are drawn headless with matplotlib's Agg backend and saved as PNG.
 """
 
 from __future__ import annotations
 
-import math
 import pathlib
 
-import numpy as np
-from PIL import Image, ImageDraw, ImageFont
+import matplotlib
 
-__all__ = ["loglog_plot", "image_strip"]
+matplotlib.use("Agg")
 
-COLOURS = [
-    (31, 119, 180),
-    (214, 39, 40),
-    (44, 160, 44),
-    (148, 103, 189),
-    (255, 127, 14),
-    (140, 86, 75),
-    (227, 119, 194),
-    (127, 127, 127),
-]
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from PIL import Image, ImageDraw, ImageFont  # noqa: E402
+
+__all__ = ["loglog_plot", "image_strip", "save"]
+
+Points = list[tuple[float, float]]
 
 
-def _decades(lo: float, hi: float) -> list[float]:
-    a, b = math.floor(math.log10(lo)), math.ceil(math.log10(hi))
-    return [10.0**k for k in range(a, b + 1)]
+def _positive(points) -> Points:
+    return [(x, y) for x, y in points if x > 0 and y > 0]
+
+
+class _TickLabels(matplotlib.ticker.LogFormatter):
+    """Log-axis tick labels written by `fmt` (a function of the value), thinned as matplotlib's."""
+
+    def __init__(self, fmt, minor=False):
+        super().__init__(labelOnlyBase=not minor)
+        self.fmt = fmt
+
+    def _num_to_string(self, x, vmin, vmax):
+        return self.fmt(x)
+
+
+def save(fig, path) -> pathlib.Path:
+    """Write a figure as PNG (creating its folder) and close it."""
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 def loglog_plot(
     path,
-    series: dict[str, list[tuple[float, float]]],
+    series: dict[str, Points],
     xlabel: str,
     ylabel: str,
     title: str = "",
-    highlight: dict[str, list[tuple[float, float]]] | None = None,
-    size=(720, 480),
+    highlight: dict[str, Points] | None = None,
+    *,
+    lines: dict[str, Points] | None = None,
+    colours: dict[str, str] | None = None,
+    point_labels: dict[str, list[str]] | None = None,
+    hlines: list[tuple[float, str, str]] = (),
+    xformat=None,
+    yformat=None,
+    size=(7.2, 4.8),
 ) -> pathlib.Path:
-    """Scatter/line series on log-log axes; `highlight` series are drawn as a thick line."""
-    w, h = size
-    left, right, top, bottom = 80, 170, 40, 60
-    img = Image.new("RGB", size, "white")
-    draw = ImageDraw.Draw(img)
-    font = ImageFont.load_default()
-    pts = [p for s in series.values() for p in s if p[0] > 0 and p[1] > 0]
-    xs, ys = [p[0] for p in pts], [p[1] for p in pts]
-    x0, x1 = math.log10(min(xs)) - 0.1, math.log10(max(xs)) + 0.1
-    y0, y1 = math.log10(min(ys)) - 0.1, math.log10(max(ys)) + 0.1
+    """Points of each series on log-log axes, with lines through some of them.
 
-    def to_px(x, y):
-        px = left + (math.log10(x) - x0) / (x1 - x0) * (w - left - right)
-        py = h - bottom - (math.log10(y) - y0) / (y1 - y0) * (h - top - bottom)
-        return px, py
+    **Arguments:**
 
-    draw.rectangle([left, top, w - right, h - bottom], outline="black")
-    for v in _decades(10**x0, 10**x1):
-        if 10**x0 <= v <= 10**x1:
-            px, _ = to_px(v, 10**y0)
-            draw.line([px, top, px, h - bottom], fill=(225, 225, 225))
-            draw.text((px - 12, h - bottom + 6), f"{v:g}", fill="black", font=font)
-    for v in _decades(10**y0, 10**y1):
-        if 10**y0 <= v <= 10**y1:
-            _, py = to_px(10**x0, v)
-            draw.line([left, py, w - right, py], fill=(225, 225, 225))
-            draw.text((8, py - 6), f"{v:g}", fill="black", font=font)
-    for i, (name, s) in enumerate(series.items()):
-        c = COLOURS[i % len(COLOURS)]
-        s = [p for p in s if p[0] > 0 and p[1] > 0]
-        for x, y in s:
-            px, py = to_px(x, y)
-            draw.ellipse([px - 3, py - 3, px + 3, py + 3], fill=c)
-        ly = top + 14 * i
-        draw.rectangle([w - right + 10, ly + 2, w - right + 18, ly + 10], fill=c)
-        draw.text((w - right + 22, ly), name, fill="black", font=font)
-    for name, s in (highlight or {}).items():
-        s = sorted(p for p in s if p[0] > 0 and p[1] > 0)
-        if len(s) > 1:
-            draw.line([to_px(x, y) for x, y in s], fill="black", width=2)
-        ly = top + 14 * (len(series) + 1)
-        draw.line([w - right + 10, ly + 6, w - right + 18, ly + 6], fill="black", width=2)
-        draw.text((w - right + 22, ly), name, fill="black", font=font)
-    draw.text((left + (w - left - right) // 2 - 40, h - 24), xlabel, fill="black", font=font)
-    draw.text((8, 12), ylabel, fill="black", font=font)
+    - `series`: name -> points `(x, y)`, drawn as markers; non-positive points are
+      dropped.
+    - `highlight`: name -> points drawn as one thick black line (sorted by x).
+    - `lines`: series name -> points drawn as a line in that series' colour
+      (a Pareto front, say).
+    - `colours`: series name -> a matplotlib colour.
+    - `point_labels`: series name -> one text per point, written beside it.
+    - `hlines`: `(y, style, label)` horizontal lines across the plot (style
+      "dashed" or "solid"; an empty label draws none).
+    - `xformat`, `yformat`: functions of a tick value to its label.
+
+    **Returns:**
+
+    The path written.
+    """
+    fig, ax = plt.subplots(figsize=size, layout="constrained")
+    colours = colours or {}
+    for name, pts in series.items():
+        pts = _positive(pts)
+        if not pts:
+            continue
+        xs, ys = zip(*pts)
+        mark = ax.scatter(xs, ys, s=18, label=name, color=colours.get(name), zorder=3)
+        colour = mark.get_facecolor()[0]
+        line = _positive((lines or {}).get(name, []))
+        if len(line) > 1:
+            ax.plot(*zip(*line), color=colour, lw=1.5, zorder=2)
+        for (x, y), text in zip(pts, (point_labels or {}).get(name, [])):
+            ax.annotate(
+                text, (x, y), xytext=(4, 4), textcoords="offset points", fontsize=7, color=colour
+            )
+    for name, pts in (highlight or {}).items():
+        pts = sorted(_positive(pts))
+        if len(pts) > 1:
+            ax.plot(*zip(*pts), color="black", lw=2, label=name, zorder=2)
+    for y, style, label in hlines:
+        ax.axhline(y, color="grey", lw=0.8, ls=style, zorder=1)
+        if label:
+            ax.annotate(
+                label,
+                (1, y),
+                xycoords=("axes fraction", "data"),
+                xytext=(-4, 2),
+                textcoords="offset points",
+                ha="right",
+                fontsize=8,
+                color="grey",
+            )
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    for axis, fmt in ((ax.xaxis, xformat), (ax.yaxis, yformat)):
+        axis.set_major_formatter(_TickLabels(fmt or "{:g}".format))
+        axis.set_minor_formatter(_TickLabels(fmt or "{:g}".format, minor=True))
+    ax.grid(True, which="major", color="0.88")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
     if title:
-        draw.text((left, 12), title, fill="black", font=font)
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    img.save(path)
-    return path
+        ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=8, loc="best")
+    return save(fig, path)
 
 
 def image_strip(path, images: list[np.ndarray], labels: list[str]) -> pathlib.Path:
-    """Linear sRGB images side by side (sRGB encoded), each with a label."""
+    """Linear sRGB images side by side (sRGB encoded, pixel for pixel), each with a label."""
     from spectralgrad.spectra.observer import to_uint8
 
     tiles = [Image.fromarray(to_uint8(np.asarray(im, np.float32))) for im in images]

@@ -1,7 +1,7 @@
 """Time against error: sweep the static knobs of a scene against a reference.
 
-    .venv/bin/python experiments/time_vs_error.py configs/room.toml
-    .venv/bin/python experiments/time_vs_error.py configs/room.toml --quick   # smoke run
+    .venv/bin/python -m experiments.time_vs_error configs/room.toml
+    .venv/bin/python -m experiments.time_vs_error configs/room.toml --quick   # smoke run
 
 For each setting of the static knobs (wavelength bins, texel density,
 supersampling, image size, and beam rays / splat radius where the scene has
@@ -20,41 +20,19 @@ import argparse
 import functools
 import json
 import pathlib
-import statistics
-import sys
 import time
 
-import jax
 import numpy as np
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-
-from plotting import loglog_plot  # noqa: E402
+from experiments import metrics, plotting, timing
 
 OUT = pathlib.Path(__file__).resolve().parent / "out"
 
 
-def delta_e(image, reference) -> np.ndarray:
-    """ΔE2000 per pixel of two linear sRGB images, white = D65 at Y = 1."""
-    import colour
-
-    white = colour.CCS_ILLUMINANTS["CIE 1931 2 Degree Standard Observer"]["D65"]
-    srgb = colour.RGB_COLOURSPACES["sRGB"]
-    lab = [
-        colour.XYZ_to_Lab(
-            colour.RGB_to_XYZ(np.clip(x, 0, None), srgb, apply_cctf_decoding=False), white
-        )
-        for x in (image, reference)
-    ]
-    return colour.delta_E(lab[0], lab[1], method="CIE 2000")
-
-
-def upsample(image: np.ndarray, shape) -> np.ndarray:
-    fy, fx = shape[0] // image.shape[0], shape[1] // image.shape[1]
-    return np.repeat(np.repeat(image, fy, axis=0), fx, axis=1)
-
-
 def render_timed(config, overrides, repeats):
+    """The scene's image, its first call's time and the warm median of `repeats` more."""
+    import jax
+
     import spectralgrad as sg
     from spectralgrad.passes import compose as renderer
 
@@ -63,26 +41,12 @@ def render_timed(config, overrides, repeats):
     t = time.perf_counter()
     image = jax.block_until_ready(fn())
     first = time.perf_counter() - t
-    warm = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(fn())
-        warm.append(time.perf_counter() - t)
-    return np.asarray(image, np.float64), first, statistics.median(warm), scene
+    warm = timing.warm_median(fn, repeats, warmup=False)
+    return np.asarray(image, np.float64), first, warm, scene
 
 
-def pareto(points: list[dict]) -> list[dict]:
-    """Settings no other setting beats in both warm time and mean ΔE2000."""
-    front = []
-    for p in points:
-        if not any(
-            q["warm_s"] <= p["warm_s"]
-            and q["de_mean"] <= p["de_mean"]
-            and (q["warm_s"], q["de_mean"]) != (p["warm_s"], p["de_mean"])
-            for q in points
-        ):
-            front.append(p)
-    return sorted(front, key=lambda p: p["warm_s"])
+def _time_and_error(point) -> tuple[float, float]:
+    return point["warm_s"], point["de_mean"]
 
 
 def sweeps(scene, quick: bool) -> tuple[dict, list[dict]]:
@@ -162,7 +126,7 @@ def plot(points: list[dict], front: list[dict], name: str, out: pathlib.Path) ->
             label = "+".join(short[k] for k in sorted(pt["varied"]))
             series.setdefault(label, []).append((pt["warm_s"], pt["de_mean"]))
     series["defaults"] = [(pt["warm_s"], pt["de_mean"]) for pt in points if not pt["varied"]]
-    loglog_plot(
+    plotting.loglog_plot(
         out / f"time_vs_error_{name}.png",
         series,
         "warm render time (s)",
@@ -195,9 +159,9 @@ def main(argv=None):
     points = []
     for varied, setting in settings:
         image, first, warm, _ = render_timed(args.config, list(setting.items()), args.repeats)
-        image = upsample(image, reference.shape)
-        de = delta_e(image, reference)
-        rmse = float(np.sqrt(np.mean((image - reference) ** 2)) / np.sqrt(np.mean(reference**2)))
+        image = metrics.upsample(image, reference.shape)
+        de = metrics.delta_e_map(image, reference)
+        rmse = metrics.relative_rmse(image, reference)
         points.append(
             {
                 "varied": varied,
@@ -209,17 +173,14 @@ def main(argv=None):
                 "rel_rmse": rmse,
             }
         )
-    front = pareto(points)
+    front = metrics.pareto(points, key=_time_and_error)
     for pt in points:
         pt["pareto"] = pt in front
     default = next(pt for pt in points if not pt["varied"])
     beaten_by = [
         q
         for q in points
-        if q["warm_s"] <= default["warm_s"]
-        and q["de_mean"] <= default["de_mean"]
-        and q is not default
-        and (q["warm_s"], q["de_mean"]) != (default["warm_s"], default["de_mean"])
+        if q is not default and metrics.dominates(_time_and_error(q), _time_and_error(default))
     ]
 
     name = pathlib.Path(args.config).stem

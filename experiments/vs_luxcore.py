@@ -1,15 +1,15 @@
 """spectralgrad against LuxCoreRender on the prism rainbow: time needed for a given error.
 
-    .venv/bin/python experiments/vs_luxcore.py                        # full run, ~12 minutes
-    .venv/bin/python experiments/vs_luxcore.py --quick                # smoke run, seconds
-    .venv/bin/python experiments/vs_luxcore.py --luxcore-seconds 1200 # longer LuxCore runs
+    .venv/bin/python -m experiments.vs_luxcore                        # full run, ~12 minutes
+    .venv/bin/python -m experiments.vs_luxcore --quick                # smoke run, seconds
+    .venv/bin/python -m experiments.vs_luxcore --luxcore-seconds 1200 # longer LuxCore runs
 
 Both renderers draw `configs/prism_luxcore.toml`: a narrow cone of white light
 from a point meets a 60° prism of Cauchy glass (n = A + B/λ², λ in µm) at
 minimum deviation; the rainbow falls on a white screen in front of the right
 wall of the 10 × 10 × 10 room; the camera (256 × 256) sees only the screen.
 LuxCore gets the same world-space triangles (one PLY file per material, written
-with `vs_mitsuba.write_ply`), glass with `interiorior = A`, `cauchyb = B`, a
+by `experiments.export`), glass with `interiorior = A`, `cauchyb = B`, a
 `spot` light with the beam's position, target and half the cone's angle, matte
 walls, and renders with its light tracer (`LIGHTCPU`): its path tracer finds no
 caustic from a point light.
@@ -58,16 +58,11 @@ import statistics
 import sys
 import time
 
-import jax
 import numpy as np
 
 import spectralgrad as sg
+from experiments import export, metrics, plotting, timing
 from spectralgrad.errors import ConfigError
-from spectralgrad.passes import compose as renderer
-
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
-import plotting  # noqa: E402
-import vs_mitsuba as vm  # noqa: E402  (PLY export, Pareto front, time at error)
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 OUT = ROOT / "experiments" / "out"
@@ -158,22 +153,13 @@ def export_scene(scene, folder) -> dict:
     PLY path and the diffuse reflectance, `None` for the glass).
     """
     check_comparable(scene)
-    folder = pathlib.Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
     cfg, params = scene.config, scene.params
-    cam = params["camera"]
     glass, a, b = _glass(scene)
     beam = next(iter(cfg["beams"]))
     bp = params["beams"][beam]
     desc = {
-        "camera": {
-            k: np.asarray(cam[k], np.float64).tolist() for k in ("position", "look_at", "up")
-        }
-        | {
-            "fov": float(cam["fov"]),
-            "width": scene.structure.width,
-            "height": scene.structure.height,
-        },
+        "camera": export.camera(scene)
+        | {"width": scene.structure.width, "height": scene.structure.height},
         "glass": {"material": glass, "cauchy_a": a, "cauchy_b": b},
         "spot": {
             "position": np.asarray(bp["position"], np.float64).tolist(),
@@ -182,11 +168,9 @@ def export_scene(scene, folder) -> dict:
         },
         "materials": {},
     }
-    for name, tris in vm.material_triangles(scene).items():
-        path = folder / f"{name}.ply"
-        vm.write_ply(path, tris)
+    for name, path in export.write_meshes(scene, folder).items():
         kd = None if name == glass else float(cfg["materials"][name]["diffuse"])
-        desc["materials"][name] = {"ply": str(path), "reflectance": kd}
+        desc["materials"][name] = {"ply": path, "reflectance": kd}
     return desc
 
 
@@ -383,10 +367,7 @@ class SpectralgradRenderer:
         self.first_call_s = time.perf_counter() - t
 
     def run(self):
-        s = self.scene
-        lightmap = renderer._lightmap_jit(s.structure, s.data, s.params)
-        out = renderer._camera_jit(s.structure, s.data, s.params, lightmap)
-        return np.asarray(jax.block_until_ready(out), np.float64)
+        return np.asarray(timing.full_render(self.scene), np.float64)
 
 
 # ------------------------------------------------------------------------- metrics
@@ -396,12 +377,6 @@ def rainbow_mask(reference, fraction=0.02) -> np.ndarray:
     """Pixels whose luminance-like sum exceeds `fraction` of its 99.5th percentile."""
     lum = np.asarray(reference, np.float64).sum(-1)
     return lum > fraction * np.percentile(lum, 99.5)
-
-
-def region_sq_error(image, reference, mask) -> float:
-    """Squared relative error on the mask: Σ(image − ref)² / Σ ref² (all channels)."""
-    d = np.asarray(image, np.float64)[mask] - np.asarray(reference, np.float64)[mask]
-    return float(np.sum(d**2) / np.sum(np.asarray(reference, np.float64)[mask] ** 2))
 
 
 def centroid(image) -> tuple[float, float]:
@@ -457,12 +432,6 @@ def extent_along(image, origin, axis, quantiles=(0.05, 0.95)) -> list[float]:
     return [float(s.ravel()[order][np.searchsorted(c, q)]) for q in quantiles]
 
 
-def fit_slope(ts, errs):
-    """Least squares of log error on log time: (slope, intercept)."""
-    b, a = np.polyfit(np.log(ts), np.log(errs), 1)
-    return float(b), float(a)
-
-
 def luxcore_curve(run_a, run_b, mask):
     """ε(t) of each snapshot of each run against the other run's final film, noise removed.
 
@@ -478,7 +447,7 @@ def luxcore_curve(run_a, run_b, mask):
     pts = []
     for seed, run, other in ((1, run_a, fb), (2, run_b, fa)):
         for snap in run[:-1]:
-            e2 = region_sq_error(snap["image"], other, mask) - nu2
+            e2 = metrics.relative_sq_error(snap["image"], other, mask) - nu2
             pts.append((snap["t"], math.sqrt(max(e2, 0.0)), seed))
     return pts, nu2
 
@@ -487,13 +456,8 @@ def luxcore_curve(run_a, run_b, mask):
 
 
 def _time_sg(jobs, repeats, rng):
-    order = list(jobs)
-    rng.shuffle(order)
-    for job in order:
-        for _ in range(repeats):
-            t = time.perf_counter()
-            job["obj"].run()
-            job["times"].append(time.perf_counter() - t)
+    """One round of spectralgrad timings: the settings shuffled, `repeats` runs each."""
+    timing.time_interleaved(jobs, lambda job: job["obj"].run(), 1, rng, runs_per_round=repeats)
 
 
 def run(args):
@@ -517,7 +481,7 @@ def run(args):
     jobs = []
     for knobs in args.sg_knobs:
         r = SpectralgradRenderer(args.config, knobs, w, h)
-        err = math.sqrt(region_sq_error(r.last, sg_ref, mask_sg))
+        err = math.sqrt(metrics.relative_sq_error(r.last, sg_ref, mask_sg))
         jobs.append({"knobs": list(knobs), "obj": r, "times": [], "rel_rmse": err})
         print(f"  spectralgrad {knobs}: first call {r.first_call_s:.2f} s, error {err:.4f}")
 
@@ -556,7 +520,7 @@ def run(args):
 
     for job in jobs:
         job["time_s"] = statistics.median(job["times"])
-    sg_front = vm.pareto([(j["time_s"], j["rel_rmse"], j) for j in jobs])
+    sg_front = metrics.pareto([(j["time_s"], j["rel_rmse"], j) for j in jobs])
     # LuxCore: the two runs' points at each snapshot time, combined in quadrature.
     by_t = {}
     for t_s, e, _seed in lux_pts:
@@ -566,23 +530,16 @@ def run(args):
         for v in by_t.values()
     )
     fit_pts = [p for p in lux_curve if p[0] >= args.fit_from and p[1] > 0] or lux_curve[-3:]
-    slope, intercept = fit_slope([p[0] for p in fit_pts], [p[1] for p in fit_pts])
-    lux_front = vm.pareto(lux_curve)
-
-    levels = []
-    for level in args.levels:
-        sg_s, sg_how = vm.time_at_error(sg_front, level)
-        lux_s, lux_how = vm.time_at_error(lux_front, level)
-        if lux_s is None and slope < 0:
-            lux_s, lux_how = math.exp((math.log(level) - intercept) / slope), "extrapolated"
-        levels.append(
-            {
-                "rel_rmse": level,
-                "spectralgrad": {"seconds": sg_s, "how": sg_how},
-                "luxcore": {"seconds": lux_s, "how": lux_how},
-                "ratio": lux_s / sg_s if lux_s and sg_s else None,
-            }
-        )
+    slope, intercept = metrics.power_law([p[0] for p in fit_pts], [p[1] for p in fit_pts])
+    lux_front = metrics.pareto(lux_curve)
+    extrapolate = {}
+    if slope < 0:
+        extrapolate["luxcore"] = lambda level: math.exp((math.log(level) - intercept) / slope)
+    levels = metrics.times_at_levels(
+        {"spectralgrad": sg_front, "luxcore": lux_front}, args.levels, extrapolate
+    )
+    for row in levels:
+        row["ratio"] = row["ratio"]["luxcore"]
 
     geometry = measure_geometry(args, desc, sg_ref, lux_ref, a, b)
     results = {
@@ -591,9 +548,8 @@ def run(args):
         "error": "relative RMSE on the rainbow region (reference > 2 % of its 99.5th "
         "percentile), linear sRGB, each renderer against its own converged result",
         "glass": {"material": glass, "cauchy_a": a, "cauchy_b_um2": b},
-        "cpu_count": os.cpu_count(),
+        **timing.environment(),
         "load_average_1min": load,
-        "jax": {"version": jax.__version__, "backend": jax.default_backend()},
         "spectralgrad": {
             "knobs": "bins, wavelength samples per bin, beam rays, screen texel density, "
             "splat sigma (texels), supersampling",
@@ -689,10 +645,7 @@ def print_tables(results):
     print(f"  slope of log error on log time (t >= {f['from_s']:g} s): {f['slope']:.3f}")
 
     def cell(r):
-        if r["seconds"] is None:
-            return "not reached"
-        mark = {"at most": "<=", "extrapolated": "~"}.get(r["how"], "")
-        return f"{mark}{r['seconds']:.3g}"
+        return metrics.level_cell(r, lambda s: f"{s:.3g}")
 
     print("\nrel RMSE  spectralgrad (s)  LuxCore (s)   ratio")
     for row in results["levels"]:

@@ -1,13 +1,13 @@
 """spectralgrad against Mitsuba 3 on the same scene: time needed for a given error.
 
-    .venv/bin/python experiments/vs_mitsuba.py                 # full run, about 4 minutes
-    .venv/bin/python experiments/vs_mitsuba.py --quick         # smoke run, seconds
-    .venv/bin/python experiments/vs_mitsuba.py --reference-passes 16 --no-cache
+    .venv/bin/python -m experiments.vs_mitsuba                 # full run, about 4 minutes
+    .venv/bin/python -m experiments.vs_mitsuba --quick         # smoke run, seconds
+    .venv/bin/python -m experiments.vs_mitsuba --reference-passes 16 --no-cache
 
 Both renderers draw `configs/room_direct.toml`: a diffuse room with cubes and
 tetrahedra, ColorChecker reflectances, three point lights with blackbody and
 Gaussian spectra, direct light with shadows. Mitsuba gets the same world-space
-triangles (one PLY file per material, written from `spectralgrad.geometry.world`, winding
+triangles (one PLY file per material, written by `experiments.export`, winding
 kept), the same continuous spectra sampled every 1 nm (not spectralgrad's bin
 averages) and a box pixel filter, and renders with its `direct` integrator. Both
 compute one physical quantity: π × the radiance leaving each surface
@@ -39,6 +39,7 @@ docs/README-mitsuba.md). The export functions here need only spectralgrad.
 from __future__ import annotations
 
 import argparse
+import functools
 import hashlib
 import json
 import math
@@ -48,15 +49,12 @@ import random
 import statistics
 import sys
 import time
-import warnings
 
-import jax
 import numpy as np
 
 import spectralgrad as sg
+from experiments import export, metrics, plotting, timing
 from spectralgrad.errors import ConfigError
-from spectralgrad.geometry.world import build_world
-from spectralgrad.passes import compose as renderer
 from spectralgrad.spectra import observer, spectrum
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -197,54 +195,6 @@ def spectrum_samples(value, base_dir=ROOT, step=STEP_NM):
     return out[0], out[1], out[2] * scale
 
 
-def material_triangles(scene) -> dict[str, np.ndarray]:
-    """World-space triangles of each material, float64 (T, 3, 3), normals to the lit side."""
-    world = build_world(scene.structure, scene.data, scene.params)
-    tri = np.asarray(world.tri, np.float64)
-    mat = np.asarray(scene.data["tri_material"])
-    return {
-        name: tri[mat == i]
-        for i, name in enumerate(scene.structure.material_names)
-        if np.any(mat == i)
-    }
-
-
-def write_ply(path, tris) -> None:
-    """Write triangles as a binary PLY file: 3 unshared float32 vertices per face.
-
-    The vertex order of each face is kept, so the winding (and the side Mitsuba
-    treats as the front of a one-sided BSDF) is spectralgrad's.
-    """
-    tris = np.ascontiguousarray(np.asarray(tris, "<f4").reshape(-1, 3, 3))
-    n = len(tris)
-    header = (
-        "ply\nformat binary_little_endian 1.0\n"
-        f"element vertex {3 * n}\nproperty float x\nproperty float y\nproperty float z\n"
-        f"element face {n}\nproperty list uchar int vertex_indices\nend_header\n"
-    )
-    faces = np.zeros(n, dtype=[("count", "u1"), ("index", "<i4", (3,))])
-    faces["count"] = 3
-    faces["index"] = np.arange(3 * n, dtype="<i4").reshape(n, 3)
-    with open(path, "wb") as f:
-        f.write(header.encode("ascii"))
-        f.write(tris.tobytes())
-        f.write(faces.tobytes())
-
-
-def read_ply(path) -> np.ndarray:
-    """Read back a file from `write_ply`: (T, 3, 3) float32 triangles."""
-    data = pathlib.Path(path).read_bytes()
-    end = data.index(b"end_header\n") + len(b"end_header\n")
-    header = data[:end].decode("ascii").split("\n")
-    counts = {w[1]: int(w[2]) for w in (line.split() for line in header) if w[:1] == ["element"]}
-    nv, nf = counts["vertex"], counts["face"]
-    verts = np.frombuffer(data, "<f4", 3 * nv, end).reshape(nv, 3)
-    faces = np.frombuffer(data, [("count", "u1"), ("index", "<i4", (3,))], nf, end + 12 * nv)
-    if np.any(faces["count"] != 3):
-        raise ValueError("only triangles")
-    return verts[faces["index"]]
-
-
 def export_scene(scene, folder) -> dict:
     """Everything Mitsuba needs, as plain data (PLY files written to `folder`).
 
@@ -256,15 +206,9 @@ def export_scene(scene, folder) -> dict:
     reflectance).
     """
     check_direct_only(scene)
-    folder = pathlib.Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
     cfg, params = scene.config, scene.params
-    cam = params["camera"]
     desc = {
-        "camera": {
-            k: np.asarray(cam[k], np.float64).tolist() for k in ("position", "look_at", "up")
-        }
-        | {"fov": float(cam["fov"]), "exposure": float(cam["exposure"])},
+        "camera": export.camera(scene) | {"exposure": float(params["camera"]["exposure"])},
         "lights": {},
         "materials": {},
     }
@@ -275,11 +219,9 @@ def export_scene(scene, folder) -> dict:
             "position": np.asarray(params["lights"][name]["position"], np.float64).tolist(),
             "spectrum": [lo, hi, (vals * intensity).tolist()],
         }
-    for name, tris in material_triangles(scene).items():
-        path = folder / f"{name}.ply"
-        write_ply(path, tris)
+    for name, path in export.write_meshes(scene, folder).items():
         lo, hi, vals = spectrum_samples(cfg["materials"][name]["diffuse"], scene.base_dir)
-        desc["materials"][name] = {"ply": str(path), "reflectance": [lo, hi, vals.tolist()]}
+        desc["materials"][name] = {"ply": path, "reflectance": [lo, hi, vals.tolist()]}
     return desc
 
 
@@ -453,82 +395,24 @@ class SpectralgradRenderer:
             + ([("render.chunk", chunk)] if chunk else []),
         )
         check_direct_only(self.scene)
-        st, data, params = self.scene.structure, self.scene.data, self.scene.params
         t = time.perf_counter()
-        jax.block_until_ready(self._render(st, data, params))
+        timing.full_render(self.scene)
         self.first_call_s = time.perf_counter() - t
 
-    @staticmethod
-    def _render(st, data, params):
-        lightmap = renderer._lightmap_jit(st, data, params)
-        return renderer._camera_jit(st, data, params, lightmap)
-
     def run(self):
-        s = self.scene
-        return jax.block_until_ready(self._render(s.structure, s.data, s.params))
+        return timing.full_render(self.scene)
 
     def image(self, out) -> np.ndarray:
         return np.asarray(out, np.float64)
 
     def camera_only_s(self, repeats=3) -> float:
-        s = self.scene
-        lm = renderer._lightmap_jit(s.structure, s.data, s.params)
-        times = []
-        for _ in range(repeats):
-            t = time.perf_counter()
-            jax.block_until_ready(renderer._camera_jit(s.structure, s.data, s.params, lm))
-            times.append(time.perf_counter() - t)
-        return statistics.median(times)
+        from spectralgrad.passes import compose as renderer
 
-
-# ------------------------------------------------------------------------- metrics
-
-
-def relative_rmse(image, reference) -> float:
-    """RMS of the difference over RMS of the reference (all pixels, all channels)."""
-    diff = np.asarray(image, np.float64) - reference
-    return float(np.sqrt(np.mean(diff**2) / np.mean(np.asarray(reference, np.float64) ** 2)))
-
-
-def mean_delta_e(image, reference) -> float:
-    """Mean CIEDE2000 over pixels, against a D65 white at the reference's 99th-percentile Y."""
-    xyz_ref = np.asarray(observer.linear_srgb_to_xyz(reference), np.float64)
-    xyz = np.asarray(observer.linear_srgb_to_xyz(image), np.float64)
-    white = observer.LINEAR_SRGB_TO_XYZ @ np.ones(3)
-    white = white * np.percentile(xyz_ref[..., 1], 99) / white[1]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return float(np.mean(observer.delta_e_2000(xyz, xyz_ref, white)))
-
-
-def pareto(points):
-    """Points `(time, error, ...)` on the front: each faster than all with lower error."""
-    front, best = [], math.inf
-    for p in sorted(points, key=lambda p: (p[0], p[1])):
-        if p[1] < best:
-            front.append(p)
-            best = p[1]
-    return front
-
-
-def time_at_error(front, level):
-    """Time to reach `level` along a front, log-log interpolated.
-
-    **Returns:**
-
-    `(seconds, how)`: `how` is "interpolated", "at most" (even the fastest point
-    is better than `level`, so its time bounds the answer from above) or
-    "not reached" (seconds is None).
-    """
-    if not front:
-        return None, "not reached"
-    if front[0][1] <= level:
-        return front[0][0], "at most"
-    for (t0, e0, *_), (t1, e1, *_) in zip(front, front[1:]):
-        if e0 >= level >= e1:
-            f = (math.log(level) - math.log(e0)) / (math.log(e1) - math.log(e0))
-            return math.exp(math.log(t0) + f * (math.log(t1) - math.log(t0))), "interpolated"
-    return None, "not reached"
+        st, data, params = self.scene.structure, self.scene.data, self.scene.params
+        lm = renderer._lightmap_jit(st, data, params)
+        return timing.warm_median(
+            lambda: renderer._camera_jit(st, data, params, lm), repeats, warmup=False
+        )
 
 
 # ------------------------------------------------------------------------ the run
@@ -603,27 +487,6 @@ def _reference(desc, args, out):
     return mean, info | {"cached": False}
 
 
-def _time_interleaved(jobs, reference, repeats, min_runs, budget_s, seed=0):
-    """Time every job `repeats` times, round by round in a shuffled order.
-
-    A job whose runs have taken more than `budget_s` in all stops after
-    `min_runs`. Each run's error against the reference is kept.
-    """
-    rng = random.Random(seed)
-    for _ in range(repeats):
-        order = [j for j in jobs if len(j["times"]) < min_runs or sum(j["times"]) < budget_s]
-        rng.shuffle(order)
-        for job in order:
-            t = time.perf_counter()
-            out = job["run"]()
-            job["times"].append(time.perf_counter() - t)
-            img = job["obj"].image(out)
-            if job["renderer"] == "mitsuba" or not job["errors"]:
-                # Mitsuba's error differs per seed: keep each (their RMS is reported).
-                job["errors"].append(relative_rmse(img, reference))
-                job["image"] = img
-
-
 def _extrapolate(jobs, level):
     """Mitsuba beyond its dearest setting: error ~ spp^-b, time ~ spp.
 
@@ -631,9 +494,7 @@ def _extrapolate(jobs, level):
     the time per sample is the highest spp's. Marked "extrapolated" in the table.
     """
     pts = sorted((j["spp"], j["rel_rmse"], j["time_s"]) for j in jobs)[-3:]
-    x = np.log([p[0] for p in pts])
-    y = np.log([p[1] for p in pts])
-    b = -np.polyfit(x, y, 1)[0]
+    b = -metrics.power_law([p[0] for p in pts], [p[1] for p in pts])[0]
     spp, err, seconds = pts[-1]
     if b <= 0:
         return None
@@ -687,34 +548,42 @@ def run(args):
             }
         )
 
-    _time_interleaved(jobs, reference, args.repeats, args.min_runs, args.job_budget)
+    def keep_error(job, out):
+        img = job["obj"].image(out)
+        if job["renderer"] == "mitsuba" or not job["errors"]:
+            # Mitsuba's error differs per seed: keep each (their RMS is reported).
+            job["errors"].append(metrics.relative_rmse(img, reference))
+            job["image"] = img
+
+    timing.time_interleaved(
+        jobs,
+        lambda job: job["run"](),
+        args.repeats,
+        random.Random(0),
+        min_runs=args.min_runs,
+        budget_s=args.job_budget,
+        after=keep_error,
+    )
     for job in jobs:
         job["runs"] = len(job["times"])
         job["time_s"] = statistics.median(job["times"])
         job["rel_rmse"] = float(np.sqrt(np.mean(np.square(job["errors"]))))
-        job["mean_delta_e2000"] = mean_delta_e(job["image"], reference)
+        job["mean_delta_e2000"] = metrics.mean_delta_e(job["image"], reference)
         if job["renderer"] == "spectralgrad":
             job["camera_only_s"] = job["obj"].camera_only_s()
 
     groups = {"spectralgrad": [j for j in jobs if j["renderer"] == "spectralgrad"]}
     for sampler in args.mitsuba:
         groups[f"mitsuba/{sampler}"] = [j for j in jobs if j.get("sampler") == sampler]
-    fronts = {k: pareto([(j["time_s"], j["rel_rmse"], j) for j in v]) for k, v in groups.items()}
-    levels = []
-    for level in args.levels:
-        row = {"rel_rmse": level}
-        for name, front in fronts.items():
-            seconds, how = time_at_error(front, level)
-            if seconds is None and name != "spectralgrad" and len(groups[name]) >= 3:
-                seconds, how = _extrapolate(groups[name], level), "extrapolated"
-            row[name] = {"seconds": seconds, "how": how}
-        a = row["spectralgrad"]["seconds"]
-        row["ratio"] = {
-            name: (row[name]["seconds"] / a if a and row[name]["seconds"] else None)
-            for name in fronts
-            if name != "spectralgrad"
-        }
-        levels.append(row)
+    fronts = {
+        k: metrics.pareto([(j["time_s"], j["rel_rmse"], j) for j in v]) for k, v in groups.items()
+    }
+    extrapolate = {
+        name: functools.partial(_extrapolate, group)
+        for name, group in groups.items()
+        if name != "spectralgrad" and len(group) >= 3
+    }
+    levels = metrics.times_at_levels(fronts, args.levels, extrapolate)
 
     best = min(groups["spectralgrad"], key=lambda j: j["rel_rmse"])
     results = {
@@ -728,9 +597,8 @@ def run(args):
             "film": args.film,
             "integrator": "direct (emitter_samples 1, bsdf_samples 0), box filter",
         },
-        "jax": {"version": jax.__version__, "backend": jax.default_backend()},
+        **timing.environment(),
         "spectralgrad_chunk": args.chunk,
-        "cpu_count": os.cpu_count(),
         "best_spectralgrad_vs_reference": best["rel_rmse"],
         "runs": [{k: v for k, v in j.items() if k not in ("obj", "run", "image")} for j in jobs],
         "levels": levels,
@@ -764,10 +632,7 @@ def _print_tables(results, jobs, names):
     print(f"closest spectralgrad to the reference: {results['best_spectralgrad_vs_reference']:.4f}")
 
     def cell(r):
-        if r["seconds"] is None:
-            return "not reached"
-        mark = {"at most": "<=", "extrapolated": "~"}.get(r["how"], "")
-        return f"{mark}{1e3 * r['seconds']:.0f}"
+        return metrics.level_cell(r, lambda s: f"{1e3 * s:.0f}")
 
     others = [n for n in names if n != "spectralgrad"]
     head = "rel RMSE  spectralgrad (ms)" + "".join(f"  {n + ' (ms)':>24}  ratio" for n in others)
@@ -789,9 +654,9 @@ def _print_tables(results, jobs, names):
 # ------------------------------------------------------------------------ figures
 
 COLOURS = {
-    "spectralgrad": (200, 40, 40),
-    "mitsuba/independent": (120, 150, 230),
-    "mitsuba/orthogonal": (20, 50, 170),
+    "spectralgrad": "#c82828",
+    "mitsuba/independent": "#7896e6",
+    "mitsuba/orthogonal": "#1432aa",
 }
 
 
@@ -808,94 +673,44 @@ def _group(j):
     return "spectralgrad" if j["renderer"] == "spectralgrad" else f"mitsuba/{j['sampler']}"
 
 
-def draw_plot(path, jobs, fronts, levels, ref_noise, size=(860, 580)):
-    """Time against relative RMSE on log-log axes (decade ticks labelled), drawn with PIL."""
-    from PIL import Image, ImageDraw
+def _legend(name):
+    if name == "spectralgrad":
+        return "spectralgrad (texel density / supersampling / bins)"
+    return f"Mitsuba 3, {name.split('/')[1]} sampler (spp)"
 
-    img = Image.new("RGB", size, "white")
-    d = ImageDraw.Draw(img)
-    font = _font(13)
-    left, right, top, bottom = 80, size[0] - 20, 40, size[1] - 60
-    ts = [j["time_s"] for j in jobs]
-    es = [j["rel_rmse"] for j in jobs] + list(levels)
-    tx0, tx1 = math.floor(math.log10(min(ts))), math.ceil(math.log10(max(ts)))
-    ey0, ey1 = math.floor(math.log10(min(es))), math.ceil(math.log10(max(es)))
 
-    def xy(t, e):
-        fx = (math.log10(t) - tx0) / (tx1 - tx0)
-        fy = (math.log10(e) - ey0) / (ey1 - ey0)
-        return left + fx * (right - left), bottom - fy * (bottom - top)
-
-    for k in range(tx0, tx1 + 1):
-        for m in range(1, 10):
-            t = m * 10.0**k
-            if t > 10.0**tx1 * 1.0001:
-                continue
-            x, _ = xy(t, 10.0**ey0)
-            d.line([x, bottom, x, bottom + (7 if m == 1 else 3)], fill="black")
-            if m == 1:
-                d.line([x, top, x, bottom], fill=(225, 225, 225))
-                label = f"{t * 1e3:g} ms" if t < 1 else f"{t:g} s"
-                d.text((x, bottom + 10), label, fill="black", font=font, anchor="mt")
-    for k in range(ey0, ey1 + 1):
-        for m in range(1, 10):
-            e = m * 10.0**k
-            if e > 10.0**ey1 * 1.0001:
-                continue
-            _, y = xy(10.0**tx0, e)
-            d.line([left - (7 if m == 1 else 3), y, left, y], fill="black")
-            if m == 1:
-                d.line([left, y, right, y], fill=(225, 225, 225))
-                d.text((left - 10, y), f"{100 * e:g} %", fill="black", font=font, anchor="rm")
-    d.rectangle([left, top, right, bottom], outline="black")
-    for level in levels:
-        _, y = xy(10.0**tx0, level)
-        for x in range(left, right, 12):
-            d.line([x, y, min(x + 6, right), y], fill=(150, 150, 150))
-    if ref_noise == ref_noise and ref_noise > 10.0**ey0:
-        _, y = xy(10.0**tx0, ref_noise)
-        d.line([left, y, right, y], fill=(190, 190, 190))
-        d.text(
-            (right - 4, y - 2),
-            "reference's own noise",
-            fill=(120, 120, 120),
-            font=font,
-            anchor="rb",
-        )
+def draw_plot(path, jobs, fronts, levels, ref_noise):
+    """Time against relative RMSE on log-log axes: every setting, each renderer's front."""
+    series, labels, lines, colours = {}, {}, {}, {}
     for name, front in fronts.items():
-        colour = COLOURS.get(name, (0, 0, 0))
-        pts = [xy(p[0], p[1]) for p in front]
-        if len(pts) > 1:
-            d.line(pts, fill=colour, width=2)
-        for j in jobs:
-            if _group(j) == name:
-                x, y = xy(j["time_s"], j["rel_rmse"])
-                d.ellipse([x - 4, y - 4, x + 4, y + 4], outline=colour, width=2)
-                label = (
-                    f"{j['texel_density']:g}/{j['supersampling']}/{j['bins']}"
-                    if name == "spectralgrad"
-                    else str(j["spp"])
-                )
-                d.text((x + 6, y - 6), label, fill=colour, font=_font(10))
-    d.text(
-        ((left + right) / 2, size[1] - 20),
+        mine = [j for j in jobs if _group(j) == name]
+        key = _legend(name)
+        series[key] = [(j["time_s"], j["rel_rmse"]) for j in mine]
+        labels[key] = [
+            f"{j['texel_density']:g}/{j['supersampling']}/{j['bins']}"
+            if name == "spectralgrad"
+            else str(j["spp"])
+            for j in mine
+        ]
+        lines[key] = [(p[0], p[1]) for p in front]
+        colours[key] = COLOURS.get(name, "black")
+    hlines = [(level, "dashed", "") for level in levels]
+    lowest = min([j["rel_rmse"] for j in jobs] + list(levels))
+    if ref_noise == ref_noise and ref_noise > 10.0 ** math.floor(math.log10(lowest)):
+        hlines.append((ref_noise, "solid", "reference's own noise"))
+    plotting.loglog_plot(
+        path,
+        series,
         "warm time per render (same run, interleaved)",
-        fill="black",
-        font=font,
-        anchor="mm",
-    )
-    d.text(
-        (left, 14),
         "relative RMSE against the one reference (Mitsuba, high spp)",
-        fill="black",
-        font=font,
+        lines=lines,
+        colours=colours,
+        point_labels=labels,
+        hlines=hlines,
+        xformat=lambda t: f"{t * 1e3:g} ms" if t < 1 else f"{t:g} s",
+        yformat=lambda e: f"{100 * e:g} %",
+        size=(8.6, 5.8),
     )
-    legend = [("spectralgrad (texel density / supersampling / bins)", "spectralgrad")] + [
-        (f"Mitsuba 3, {n.split('/')[1]} sampler (spp)", n) for n in fronts if n != "spectralgrad"
-    ]
-    for k, (text, name) in enumerate(legend):
-        d.text((right - 360, top + 10 + 18 * k), text, fill=COLOURS.get(name, (0, 0, 0)), font=font)
-    img.save(path)
 
 
 def _closest(jobs, group, level):

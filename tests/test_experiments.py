@@ -1,20 +1,16 @@
 """Smoke runs of the experiments (tiny sizes): they run, and print what they claim."""
 
-import importlib.util
+import importlib
 import json
 import pathlib
 
 import pytest
 
-EXPERIMENTS = pathlib.Path(__file__).resolve().parents[1] / "experiments"
-ROOM = str(EXPERIMENTS.parent / "configs" / "room.toml")
+ROOM = str(pathlib.Path(__file__).resolve().parents[1] / "configs" / "room.toml")
 
 
 def load(name):
-    spec = importlib.util.spec_from_file_location(name, EXPERIMENTS / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return importlib.import_module(f"experiments.{name}")
 
 
 @pytest.mark.slow

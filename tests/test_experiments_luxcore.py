@@ -9,7 +9,6 @@ needs pyluxcore and is skipped without it.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import pathlib
@@ -17,25 +16,15 @@ import pathlib
 import numpy as np
 import pytest
 
+import experiments.vs_luxcore as vl
 import spectralgrad as sg
+from experiments import export, metrics
 from spectralgrad.errors import ConfigError
 from spectralgrad.geometry.world import build_world
 from spectralgrad.passes import beams
 from spectralgrad.passes.paths import trace_paths
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-
-
-def _load_experiment():
-    spec = importlib.util.spec_from_file_location(
-        "vs_luxcore", ROOT / "experiments" / "vs_luxcore.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-vl = _load_experiment()
 
 
 @pytest.fixture(scope="module")
@@ -61,7 +50,7 @@ def test_ply_files_hold_spectralgrads_triangles(scene, tmp_path):
     material = np.asarray(scene.data["tri_material"])
     total = 0
     for index, name in enumerate(scene.structure.material_names):
-        back = vl.vm.read_ply(desc["materials"][name]["ply"]).astype(np.float64)
+        back = export.read_ply(desc["materials"][name]["ply"]).astype(np.float64)
         np.testing.assert_allclose(back, tri[material == index], atol=1e-5)
         total += len(back)
     assert total == scene.structure.triangle_count
@@ -159,9 +148,9 @@ def test_metrics():
     ref = np.ones((4, 4, 3))
     mask = vl.rainbow_mask(ref)
     assert mask.all()
-    assert math.sqrt(vl.region_sq_error(ref * 1.1, ref, mask)) == pytest.approx(0.1)
+    assert math.sqrt(metrics.relative_sq_error(ref * 1.1, ref, mask)) == pytest.approx(0.1)
     ts = np.array([1.0, 4.0, 16.0])
-    slope, intercept = vl.fit_slope(ts, 0.3 * ts**-0.5)
+    slope, intercept = metrics.power_law(ts, 0.3 * ts**-0.5)
     assert slope == pytest.approx(-0.5) and math.exp(intercept) == pytest.approx(0.3)
     line = np.zeros((1, 100, 3))
     line[0, 10:30] = 1.0

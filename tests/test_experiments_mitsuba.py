@@ -8,7 +8,6 @@ values spectralgrad uses. The smoke run needs Mitsuba and is skipped without it.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import pathlib
@@ -16,24 +15,14 @@ import pathlib
 import numpy as np
 import pytest
 
+import experiments.vs_mitsuba as vm
 import spectralgrad as sg
+from experiments import export, metrics
 from spectralgrad.errors import ConfigError
 from spectralgrad.geometry.world import build_world
 from spectralgrad.spectra import observer, spectrum
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-
-
-def _load_experiment():
-    spec = importlib.util.spec_from_file_location(
-        "vs_mitsuba", ROOT / "experiments" / "vs_mitsuba.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-vm = _load_experiment()
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +44,7 @@ def test_ply_round_trip_keeps_every_triangle_and_its_winding(scene, tmp_path):
         if not len(mine):
             assert name not in desc["materials"]
             continue
-        back = vm.read_ply(desc["materials"][name]["ply"]).astype(np.float64)
+        back = export.read_ply(desc["materials"][name]["ply"]).astype(np.float64)
         # Same triangles, same vertex order (so the same normals), float32 precision.
         np.testing.assert_allclose(back, mine, rtol=0, atol=1e-6 * np.abs(mine).max())
         n_back = np.cross(back[:, 1] - back[:, 0], back[:, 2] - back[:, 0])
@@ -161,20 +150,20 @@ def test_refuses_physics_mitsuba_would_not_render():
 
 
 def test_time_at_error_interpolates_in_log_log():
-    front = vm.pareto([(1.0, 0.1), (0.5, 0.3), (4.0, 0.01), (2.0, 0.2)])
+    front = metrics.pareto([(1.0, 0.1), (0.5, 0.3), (4.0, 0.01), (2.0, 0.2)])
     assert [p[0] for p in front] == [0.5, 1.0, 4.0]
-    seconds, how = vm.time_at_error(front, math.sqrt(0.1 * 0.01))
+    seconds, how = metrics.time_at_error(front, math.sqrt(0.1 * 0.01))
     assert how == "interpolated" and seconds == pytest.approx(2.0)
-    assert vm.time_at_error(front, 0.5) == (0.5, "at most")
-    assert vm.time_at_error(front, 0.001) == (None, "not reached")
+    assert metrics.time_at_error(front, 0.5) == (0.5, "at most")
+    assert metrics.time_at_error(front, 0.001) == (None, "not reached")
     jobs = [{"spp": s, "rel_rmse": 1 / math.sqrt(s), "time_s": 0.01 * s} for s in (4, 16, 64)]
     assert vm._extrapolate(jobs, 1 / 32) == pytest.approx(0.01 * 1024)
 
 
 def test_relative_rmse():
     ref = np.ones((2, 2, 3))
-    assert vm.relative_rmse(ref * 1.1, ref) == pytest.approx(0.1)
-    assert vm.mean_delta_e(ref, ref) == pytest.approx(0.0, abs=1e-9)
+    assert metrics.relative_rmse(ref * 1.1, ref) == pytest.approx(0.1)
+    assert metrics.mean_delta_e(ref, ref) == pytest.approx(0.0, abs=1e-9)
 
 
 @pytest.mark.slow
