@@ -42,4 +42,4 @@ reference: $(STAMP)
 	$(BIN)/python -c "from spectralgrad.config.schema import update_readme; update_readme('README.md')"
 
 bench: $(STAMP)
-	$(BIN)/python experiments/bench_render.py configs/room.toml
+	$(BIN)/python -m experiments.bench_render configs/room.toml

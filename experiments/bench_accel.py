@@ -1,6 +1,6 @@
 """Brute force against cluster culling: where does the acceleration structure win?
 
-    .venv/bin/python experiments/bench_accel.py [--width 640 --height 480]
+    .venv/bin/python -m experiments.bench_accel [--width 640 --height 480]
 
 Renders a room holding a mesh sphere of growing triangle count (icospheres of
 80 to 20,480 triangles) with a shadowing point light, with
@@ -15,13 +15,12 @@ from __future__ import annotations
 import argparse
 import functools
 import pathlib
-import statistics
 import tempfile
-import time
 
-import jax
 import numpy as np
 import trimesh
+
+from experiments.timing import warm_time
 
 
 def scene_config(mesh: pathlib.Path, mode: str, width: int, height: int) -> dict:
@@ -51,16 +50,6 @@ def scene_config(mesh: pathlib.Path, mode: str, width: int, height: int) -> dict
     }
 
 
-def timed(fn, repeats):
-    jax.block_until_ready(fn())
-    out = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(fn())
-        out.append(time.perf_counter() - t)
-    return statistics.median(out)
-
-
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--width", type=int, default=640)
@@ -84,10 +73,10 @@ def main(argv=None):
                 st, data, params = scene.structure, scene.data, scene.params
                 lm = renderer._lightmap_jit(st, data, params)
                 result[mode] = (
-                    timed(
+                    warm_time(
                         functools.partial(renderer._lightmap_jit, st, data, params), args.repeats
                     ),
-                    timed(
+                    warm_time(
                         functools.partial(renderer._camera_jit, st, data, params, lm), args.repeats
                     ),
                 )

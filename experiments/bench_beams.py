@@ -1,8 +1,8 @@
 """Beam pass cost against rays x wavelengths, and the float32 prism deviation error.
 
-    .venv/bin/python experiments/bench_beams.py [--repeats 5] [--rays 16 64 256 1024]
+    .venv/bin/python -m experiments.bench_beams [--repeats 5] [--rays 16 64 256 1024]
         [--wavelengths 8 32 128]
-    .venv/bin/python experiments/bench_beams.py --dark-bins [--bins 34 136]   # seconds
+    .venv/bin/python -m experiments.bench_beams --dark-bins [--bins 34 136]   # seconds
 
 Part 1 times the beam pass of configs/prism.toml (trace through the prism and
 splat into the lightmap, XYZ out; world building and spectra included), warm,
@@ -30,14 +30,13 @@ from __future__ import annotations
 import argparse
 import math
 import pathlib
-import statistics
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 import spectralgrad as sg
+from experiments.timing import warm_time
 from spectralgrad.geometry.world import build_world
 from spectralgrad.optics import dielectric
 from spectralgrad.passes import beams
@@ -48,13 +47,7 @@ LASER = CONFIG.with_name("prism_laser.toml")
 
 
 def _timed(f, *args, repeats):
-    jax.block_until_ready(f(*args))
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(f(*args))
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+    return warm_time(lambda: f(*args), repeats)
 
 
 def _beam_pass(scene):

@@ -1,6 +1,6 @@
 """What `sg.render`'s value checks cost: `checks.check_params` against the render.
 
-    .venv/bin/python experiments/bench_checks.py configs/room.toml --repeats 30
+    .venv/bin/python -m experiments.bench_checks configs/room.toml --repeats 30
 
 Times the check alone on a changed parameter pytree (median of `--repeats`),
 and a camera-only render (the lit textures reused: the cheapest call that
@@ -11,18 +11,10 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import time
 
 import jax
 
-
-def _median(f, repeats):
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(f())
-        times.append(time.perf_counter() - t)
-    return statistics.median(times)
+from experiments.timing import warm_time
 
 
 def main(argv=None):
@@ -37,14 +29,14 @@ def main(argv=None):
     scene = sg.load_scene(args.config)
     moved = sg.replace(scene.params, "camera.fov", 50.0)  # camera only: textures reused
     sg.render(scene, moved)  # compile both passes
-    check = _median(lambda: checks.check_params(scene, moved), args.repeats)
+    check = warm_time(lambda: checks.check_params(scene, moved), args.repeats, warmup=False)
     with_check, without = [], []
     real = renderer.check_params
     for _ in range(args.repeats):
-        with_check.append(_median(lambda: sg.render(scene, moved), 1))
+        with_check.append(warm_time(lambda: sg.render(scene, moved), 1, warmup=False))
         renderer.check_params = lambda *a: None
         try:
-            without.append(_median(lambda: sg.render(scene, moved), 1))
+            without.append(warm_time(lambda: sg.render(scene, moved), 1, warmup=False))
         finally:
             renderer.check_params = real
     s = scene.structure

@@ -1,6 +1,6 @@
 """Low-rank against dense re-radiation: time per call at N = 32, 128 and 512 bins.
 
-    .venv/bin/python experiments/bench_fluorescence.py [--bins 32 128 512] [--batch 4096]
+    .venv/bin/python -m experiments.bench_fluorescence [--bins 32 128 512] [--batch 4096]
 
 Three operations, each jit-compiled, float32, from the six Gaussian parameters:
 
@@ -19,12 +19,12 @@ sometimes gives only one core's worth of CPU: compare numbers from one run.
 from __future__ import annotations
 
 import argparse
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from experiments.timing import warm_time
 from spectralgrad.spectra import fluorescence, observer
 from spectralgrad.spectra.spectrum import WavelengthGrid
 
@@ -39,13 +39,7 @@ PARAMS = {
 
 
 def _time(f, *args, repeats: int) -> float:
-    jax.block_until_ready(f(*args))  # compile
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(f(*args))
-        times.append(time.perf_counter() - t0)
-    return min(times) * 1e6
+    return warm_time(lambda: f(*args), repeats, reduce=min) * 1e6  # the first call compiles
 
 
 def main(argv=None):

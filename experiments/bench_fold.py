@@ -1,6 +1,6 @@
 """What folding the direct light costs: on the render's bins and at 1 nm, forward and with gradient.
 
-    .venv/bin/python experiments/bench_fold.py configs/room.toml configs/fluorescent_patch.toml
+    .venv/bin/python -m experiments.bench_fold configs/room.toml configs/fluorescent_patch.toml
 
 For each scene and each `render.direct_light` mode, times (warm, median of
 `--repeats`) the jit-compiled evaluation of every spectrum plus the fold into
@@ -13,11 +13,11 @@ from __future__ import annotations
 
 import argparse
 import functools
-import statistics
-import time
 
 import jax
 import jax.numpy as jnp
+
+from experiments.timing import warm_time
 
 
 def _folded(structure, data, params):
@@ -35,16 +35,6 @@ def _scalar(structure, data, params):
     return jnp.sum(f.ambient) + jnp.sum(f.diffuse) + jnp.sum(f.specular) + jnp.sum(f.response)
 
 
-def _time(fn, repeats):
-    jax.block_until_ready(fn())
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
-
-
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("configs", nargs="+")
@@ -60,8 +50,8 @@ def main(argv=None):
             st, data, params = scene.structure, scene.data, scene.params
             forward = jax.jit(_folded, static_argnums=0)
             grad = jax.jit(jax.grad(_scalar, argnums=2), static_argnums=0)
-            t_f = _time(functools.partial(forward, st, data, params), args.repeats)
-            t_g = _time(functools.partial(grad, st, data, params), args.repeats)
+            t_f = warm_time(functools.partial(forward, st, data, params), args.repeats)
+            t_g = warm_time(functools.partial(grad, st, data, params), args.repeats)
             fine = st.fine_grid.bins if st.fine_grid else "-"
             print(
                 f"| {config} | {mode} | {st.grid.bins} | {fine} | "

@@ -1,6 +1,6 @@
 """Render time of a scene: compile, first call, warm, camera-only, peak memory.
 
-    .venv/bin/python experiments/bench_render.py configs/room.toml --width 640 --height 480
+    .venv/bin/python -m experiments.bench_render configs/room.toml --width 640 --height 480
 
 Prints one table; `--json FILE` also writes the numbers. Times are wall-clock
 on this machine; the host sometimes gives only one core's worth of CPU, so
@@ -10,7 +10,7 @@ compare numbers from the same run.
 pass alone, the camera pass over fixed lit textures, and end to end), each in
 a fresh subprocess so that its peak RSS is its own:
 
-    .venv/bin/python experiments/bench_render.py configs/room.toml --grad
+    .venv/bin/python -m experiments.bench_render configs/room.toml --grad
 """
 
 from __future__ import annotations
@@ -18,14 +18,14 @@ from __future__ import annotations
 import argparse
 import functools
 import json
-import os
 import resource
-import statistics
 import subprocess
 import sys
 import time
 
 import jax
+
+from experiments.timing import warm_time
 
 
 def main(argv=None):
@@ -84,12 +84,7 @@ def main(argv=None):
     t_first = time.perf_counter() - t0
 
     def timed(fn):
-        out = []
-        for _ in range(args.repeats):
-            t = time.perf_counter()
-            jax.block_until_ready(fn())
-            out.append(time.perf_counter() - t)
-        return statistics.median(out)
+        return warm_time(fn, args.repeats, warmup=False)
 
     t_lightmap = timed(lambda: renderer._lightmap_jit(st, data, params))
     lightmap = renderer._lightmap_jit(st, data, params)
@@ -176,7 +171,7 @@ def grad_table(args, argv) -> None:
     results = {}
     for case in cases:
         out = subprocess.run(
-            [sys.executable, os.path.abspath(__file__), *rest, "--grad-case", case],
+            [sys.executable, "-m", "experiments.bench_render", *rest, "--grad-case", case],
             check=True,
             capture_output=True,
             text=True,
@@ -245,26 +240,17 @@ def grad_case(args) -> None:
     t0 = time.perf_counter()
     jax.block_until_ready(compiled(params))
     t_first = time.perf_counter() - t0
-    times = []
-    for _ in range(args.repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(compiled(params))
-        times.append(time.perf_counter() - t)
+    grad_warm = warm_time(lambda: compiled(params), args.repeats, warmup=False)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB -> MiB
-    jax.block_until_ready(fwd(params))
-    fwd_times = []
-    for _ in range(args.repeats):
-        t = time.perf_counter()
-        jax.block_until_ready(fwd(params))
-        fwd_times.append(time.perf_counter() - t)
+    forward_warm = warm_time(lambda: fwd(params), args.repeats)
     row = {
         "image": f"{st.width}x{st.height}",
         "grad_compile_s": t_compile,
         "grad_compile_cpu_s": c_compile,  # less sensitive to other load on the host
         "grad_first_call_s": t_first,
-        "grad_warm_s": statistics.median(times),
-        "forward_warm_s": statistics.median(fwd_times),
-        "grad_over_forward": statistics.median(times) / statistics.median(fwd_times),
+        "grad_warm_s": grad_warm,
+        "forward_warm_s": forward_warm,
+        "grad_over_forward": grad_warm / forward_warm,
         "peak_rss_mib": peak,
     }
     print(json.dumps(row))

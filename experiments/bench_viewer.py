@@ -1,6 +1,6 @@
 """The viewer's latencies in a real browser, and the compiles after its warm-up.
 
-    .venv/bin/python experiments/bench_viewer.py configs/room.toml configs/prism.toml
+    .venv/bin/python -m experiments.bench_viewer configs/room.toml configs/prism.toml
 
 Per scene: starts the viewer (warm-up compiles), opens it in headless Chromium
 (800 x 600, the aspect of a 640 x 480 render), then

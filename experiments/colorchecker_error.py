@@ -1,7 +1,7 @@
 """ColorChecker colour error against colour-science at 1 nm, per illuminant and bin count.
 
-    .venv/bin/python experiments/colorchecker_error.py
-    .venv/bin/python experiments/colorchecker_error.py --bins 7 13 42 126 --mode bins exact
+    .venv/bin/python -m experiments.colorchecker_error
+    .venv/bin/python -m experiments.colorchecker_error --bins 7 13 42 126 --mode bins exact
 
 Each patch of a chart (BabelColor Average and ColorChecker N Ohta) is a
 material lit by an ambient illuminant whose intensity makes a perfect white

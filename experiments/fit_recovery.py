@@ -1,7 +1,7 @@
 """Fit recovery: run a fit config from N random initial values within its bounds.
 
-    .venv/bin/python experiments/fit_recovery.py configs/fit_phong.toml -n 20
-    .venv/bin/python experiments/fit_recovery.py configs/fit_dispersion.toml \
+    .venv/bin/python -m experiments.fit_recovery configs/fit_phong.toml -n 20
+    .venv/bin/python -m experiments.fit_recovery configs/fit_dispersion.toml \
         --stages pixel --stages cumsum:x,pixel      # success with and without widening
 
 Each run draws every free parameter uniformly within its bounds (so every
@@ -19,7 +19,7 @@ config's `[set]`; a target's own `set` still applies after them), renders
 every target from the truth once, and fits those images with the fit's own
 scenes; e.g. targets at 1 nm bins against a fit at 10 nm:
 
-    .venv/bin/python experiments/fit_recovery.py configs/fit_fluorescence.toml \
+    .venv/bin/python -m experiments.fit_recovery configs/fit_fluorescence.toml \
         --target-set wavelengths.bins=360 --truth-seed 1
 
 Truths other than the config's: `--truth-set PATH=VALUE` (a free parameter's

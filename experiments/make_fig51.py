@@ -1,7 +1,7 @@
 """The plain patch of `configs/fluorescence.toml` (the thesis's Fig. 5.1), and a check.
 
-    .venv/bin/python experiments/make_fig51.py            # check only
-    .venv/bin/python experiments/make_fig51.py --write    # rewrite configs/data/fig51_plain.csv
+    .venv/bin/python -m experiments.make_fig51            # check only
+    .venv/bin/python -m experiments.make_fig51 --write    # rewrite configs/data/fig51_plain.csv
 
 The fluorescent patch has a grey substrate (`Kd = 0.5`) and a phosphor that
 absorbs blue and emits yellow. The plain patch's reflectance is chosen so that

@@ -1,6 +1,6 @@
 """Figures of configs/prism.toml: the ray diagram, the rainbow texture, and banding error.
 
-    .venv/bin/python experiments/prism_figures.py [--set KEY=VALUE ...] [--no-banding]
+    .venv/bin/python -m experiments.prism_figures [--set KEY=VALUE ...] [--no-banding]
 
 Writes under experiments/out/:
 

@@ -1,8 +1,8 @@
 """Render every scene config to float arrays, or compare two such folders bit for bit.
 
-    .venv/bin/python experiments/render_all.py experiments/out/a
-    .venv/bin/python experiments/render_all.py experiments/out/b --set render.shadows=false
-    .venv/bin/python experiments/render_all.py --compare experiments/out/a experiments/out/b
+    .venv/bin/python -m experiments.render_all experiments/out/a
+    .venv/bin/python -m experiments.render_all experiments/out/b --set render.shadows=false
+    .venv/bin/python -m experiments.render_all --compare experiments/out/a experiments/out/b
 
 The first form renders each scene config in `configs/` (fit configs, which name a
 `scene`, are skipped) at its own size and writes `NAME.npy`, the linear image as

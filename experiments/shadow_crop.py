@@ -1,6 +1,6 @@
 """Shadow edges of the demo room, magnified: texel shadows beside pixel shadows.
 
-    .venv/bin/python experiments/shadow_crop.py            # writes docs/images/shadow_crop.png
+    .venv/bin/python -m experiments.shadow_crop            # writes docs/images/shadow_crop.png
 
 Renders `configs/room.toml` (what `make demo` renders) with
 `render.pixel_shadows = false` (the lightmap's bilinear visibility) and with
@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import pathlib
-import sys
 
 import numpy as np
 
@@ -30,7 +29,6 @@ def main(argv=None):
     p.add_argument("--config", default=str(ROOT / "configs" / "room.toml"))
     p.add_argument("--out", default=str(ROOT / "docs" / "images" / "shadow_crop.png"))
     args = p.parse_args(argv)
-    sys.path.insert(0, str(ROOT))
     from PIL import Image
 
     import spectralgrad as sg

@@ -1,8 +1,8 @@
 """Numerical stress: NaN and Inf in images and gradients, float32 against float64.
 
-    .venv/bin/python experiments/stability.py            # the full grid (minutes)
-    .venv/bin/python experiments/stability.py --quick    # one case (smoke run)
-    .venv/bin/python experiments/stability.py --only critical
+    .venv/bin/python -m experiments.stability            # the full grid (minutes)
+    .venv/bin/python -m experiments.stability --quick    # one case (smoke run)
+    .venv/bin/python -m experiments.stability --only critical
 
 Each case is a small scene at an edge of the renderer's numerics: rays at
 grazing incidence, at the critical angle ± 1e-6 rad, parallel to a face, through

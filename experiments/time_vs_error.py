@@ -41,7 +41,7 @@ def render_timed(config, overrides, repeats):
     t = time.perf_counter()
     image = jax.block_until_ready(fn())
     first = time.perf_counter() - t
-    warm = timing.warm_median(fn, repeats, warmup=False)
+    warm = timing.warm_time(fn, repeats, warmup=False)
     return np.asarray(image, np.float64), first, warm, scene
 
 

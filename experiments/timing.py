@@ -8,11 +8,14 @@ import time
 
 import jax
 
-__all__ = ["warm_median", "time_interleaved", "full_render", "environment"]
+__all__ = ["warm_time", "time_interleaved", "full_render", "environment"]
 
 
-def warm_median(fn, repeats: int, warmup: bool = True) -> float:
-    """Median wall time of `repeats` calls of `fn` (each waited for), after one untimed call."""
+def warm_time(fn, repeats: int, *, warmup: bool = True, reduce=statistics.median) -> float:
+    """Wall time of `repeats` calls of `fn`, each waited for: their median (or `reduce`).
+
+    With `warmup`, one untimed call first (it compiles).
+    """
     if warmup:
         jax.block_until_ready(fn())
     times = []
@@ -20,7 +23,7 @@ def warm_median(fn, repeats: int, warmup: bool = True) -> float:
         t = time.perf_counter()
         jax.block_until_ready(fn())
         times.append(time.perf_counter() - t)
-    return statistics.median(times)
+    return reduce(times)
 
 
 def time_interleaved(

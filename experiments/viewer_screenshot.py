@@ -1,6 +1,6 @@
 """A screenshot of the viewer in headless Chromium (the README's picture).
 
-    .venv/bin/python experiments/viewer_screenshot.py configs/prism.toml -o docs/images/viewer.png
+    .venv/bin/python -m experiments.viewer_screenshot configs/prism.toml -o docs/images/viewer.png
 
 Starts the viewer, opens it with the browser tests' machinery
 (`spectralgrad.viewer.browser`), opens the glass's folder of the panel, waits for

@@ -48,7 +48,6 @@ optional (`pip install -e '.[luxcore]'`); the export needs only spectralgrad.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
@@ -61,11 +60,10 @@ import time
 import numpy as np
 
 import spectralgrad as sg
-from experiments import export, metrics, plotting, timing
+from experiments import cli, export, metrics, plotting, timing
 from spectralgrad.errors import ConfigError
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-OUT = ROOT / "experiments" / "out"
 CONFIG = ROOT / "configs" / "prism_luxcore.toml"
 LEVELS = (0.10, 0.03, 0.01)
 MONO_NM = (450.0, 550.0, 650.0)
@@ -734,12 +732,7 @@ def draw_plot(path, jobs, lux_pts, lux_curve, slope, intercept, args):
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--config", default=str(CONFIG))
-    p.add_argument("--quick", action="store_true", help="tiny smoke run (seconds)")
-    p.add_argument("--out", default=str(OUT), help="output folder (default experiments/out)")
-    p.add_argument("--width", type=int, default=256)
-    p.add_argument("--height", type=int, default=256)
+    p = cli.comparison_parser(__doc__, CONFIG, 256, 256)
     p.add_argument(
         "--luxcore-seconds",
         type=float,
@@ -750,19 +743,18 @@ def main(argv=None):
     p.add_argument("--threads", type=int, help="LuxCore's threads (default: all cores)")
     p.add_argument("--repeats", type=int, default=1, help="timed runs per setting per round")
     p.add_argument("--fit-from", type=float, default=4.0, help="LuxCore's fit uses t >= this")
-    p.add_argument("--levels", type=float, nargs="+", default=list(LEVELS))
     p.add_argument(
         "--reuse-luxcore",
         action="store_true",
         help="take LuxCore's two runs from the last run's vs_luxcore_runs.npz",
     )
-    args = p.parse_args(argv)
-    args.sg_knobs, args.sg_reference = SG_KNOBS, SG_REFERENCE
-    args.snapshots, args.mono_nm = SNAPSHOTS, MONO_NM
-    if args.quick:
-        for k, v in QUICK.items():
-            setattr(args, k, v)
-    return run(args)
+    settings = {
+        "sg_knobs": SG_KNOBS,
+        "sg_reference": SG_REFERENCE,
+        "snapshots": SNAPSHOTS,
+        "mono_nm": MONO_NM,
+    }
+    return run(cli.parse_comparison(p, argv, LEVELS, settings, QUICK))
 
 
 if __name__ == "__main__":

@@ -38,7 +38,6 @@ docs/README-mitsuba.md). The export functions here need only spectralgrad.
 
 from __future__ import annotations
 
-import argparse
 import functools
 import hashlib
 import json
@@ -53,12 +52,11 @@ import time
 import numpy as np
 
 import spectralgrad as sg
-from experiments import export, metrics, plotting, timing
+from experiments import cli, export, metrics, plotting, timing
 from spectralgrad.errors import ConfigError
 from spectralgrad.spectra import observer, spectrum
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-OUT = ROOT / "experiments" / "out"
 CONFIG = ROOT / "configs" / "room_direct.toml"
 LIBLLVM = "/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1"
 
@@ -410,7 +408,7 @@ class SpectralgradRenderer:
 
         st, data, params = self.scene.structure, self.scene.data, self.scene.params
         lm = renderer._lightmap_jit(st, data, params)
-        return timing.warm_median(
+        return timing.warm_time(
             lambda: renderer._camera_jit(st, data, params, lm), repeats, warmup=False
         )
 
@@ -757,12 +755,7 @@ def draw_images(path, jobs, reference, levels):
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--config", default=str(CONFIG))
-    p.add_argument("--quick", action="store_true", help="tiny smoke run (seconds)")
-    p.add_argument("--out", default=str(OUT), help="output folder (default experiments/out)")
-    p.add_argument("--width", type=int, default=320)
-    p.add_argument("--height", type=int, default=240)
+    p = cli.comparison_parser(__doc__, CONFIG, 320, 240)
     p.add_argument("--reference-spp", type=int, default=961, help="spp of each reference pass")
     p.add_argument("--reference-passes", type=int, default=4)
     p.add_argument("--reference-sampler", default="orthogonal")
@@ -783,13 +776,8 @@ def main(argv=None):
     )
     p.add_argument("--variant", help="Mitsuba variant (default: llvm_ad_spectral if it works)")
     p.add_argument("--no-cache", action="store_true", help="re-render the reference")
-    p.add_argument("--levels", type=float, nargs="+", default=list(LEVELS))
-    args = p.parse_args(argv)
-    args.sg_knobs, args.mitsuba = SG_KNOBS, MITSUBA_SPP
-    if args.quick:
-        for k, v in QUICK.items():
-            setattr(args, k, v)
-    return run(args)
+    settings = {"sg_knobs": SG_KNOBS, "mitsuba": MITSUBA_SPP}
+    return run(cli.parse_comparison(p, argv, LEVELS, settings, QUICK))
 
 
 if __name__ == "__main__":

@@ -452,7 +452,7 @@ def test_cli_ctrl_c_writes_the_fit_so_far(tmp_path):
 def test_recovery_experiment_smoke():
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     r = subprocess.run(
-        [sys.executable, "experiments/fit_recovery.py", str(TINY), "-n", "2", "--quiet"],
+        [sys.executable, "-m", "experiments.fit_recovery", str(TINY), "-n", "2", "--quiet"],
         cwd=REPO,
         capture_output=True,
         text=True,
