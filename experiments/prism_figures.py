@@ -23,9 +23,10 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-from PIL import Image, ImageDraw
+from PIL import Image
 
 import spectralgrad as sg
+from experiments import plotting
 from spectralgrad.geometry.world import build_world
 from spectralgrad.passes import beams
 from spectralgrad.passes.paths import trace_paths
@@ -47,37 +48,48 @@ def wavelength_colour(wl: float) -> tuple[int, int, int]:
 
 
 def draw_rays(scene, path: pathlib.Path, size: int = 800) -> None:
+    """The side view (xy plane): every triangle's outline, and the middle ray of the fan."""
+    from matplotlib.collections import LineCollection
+
     world = build_world(scene.structure, scene.data, scene.params)
     tri = np.asarray(world.tri, np.float64)
     lo, hi = tri.reshape(-1, 3).min(0), tri.reshape(-1, 3).max(0)
     margin = 0.03 * (hi - lo).max()
     lo, hi = lo - margin, hi + margin
-    scale = size / (hi - lo)[:2].max()
+    span = (hi - lo)[:2].max()
 
-    def px(p):
-        return ((p[0] - lo[0]) * scale, size - (p[1] - lo[1]) * scale)
-
-    img = Image.new("RGB", (size, size), (18, 18, 22))
-    d = ImageDraw.Draw(img)
+    fig, ax = plotting.plt.subplots(figsize=(size / 100, size / 100), layout="constrained")
+    fig.set_facecolor((18 / 255, 18 / 255, 22 / 255))
+    ax.set_facecolor(fig.get_facecolor())
     names = scene.surface_names
-    for i, t in enumerate(tri):
-        colour = (150, 190, 230) if names[i].startswith("prism") else (90, 90, 90)
-        d.polygon([px(v) for v in t], outline=colour)
+    prism = np.array([n.startswith("prism") for n in names])
+    outlines = np.concatenate([tri[:, :, :2], tri[:, :1, :2]], axis=1)  # closed
+    for which, colour in ((~prism, "#5a5a5a"), (prism, "#96bee6")):
+        ax.add_collection(LineCollection(outlines[which], colors=colour, linewidths=0.8))
     paths = trace_paths(scene)
     rays = paths["beams"][0]["rays"]
     for p in paths["paths"]:
         if p["ray"] != rays // 2:
             continue
-        colour = wavelength_colour(p["wavelength"])
+        colour = np.asarray(wavelength_colour(p["wavelength"])) / 255
         start = np.asarray(scene.params["beams"][p["beam"]]["position"], np.float64)
         for k, ev in enumerate(p["events"]):
             end = ev["point"]
             if end is None:  # escaped: draw a stub
                 end = start + 3 * np.asarray(ev["incoming"])
-            white = (235, 235, 235)  # every wavelength shares the incoming ray
-            d.line([px(start), px(end)], fill=white if k == 0 else colour, width=1)
-            start = np.asarray(end)
-    img.save(path)
+            end = np.asarray(end, np.float64)
+            # Every wavelength shares the incoming ray: drawn white.
+            ax.plot(*zip(start[:2], end[:2]), color="#ebebeb" if k == 0 else colour, lw=0.8)
+            start = end
+    ax.set_xlim(lo[0], lo[0] + span)
+    ax.set_ylim(lo[1], lo[1] + span)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x", color="0.8")
+    ax.set_ylabel("y", color="0.8")
+    ax.tick_params(colors="0.8")
+    for spine in ax.spines.values():
+        spine.set_color("0.5")
+    plotting.save(fig, path)
 
 
 def beam_light(scene):
