@@ -243,7 +243,7 @@ def report(label, runs, parameters) -> dict:
     return out
 
 
-def main(argv=None) -> int:
+def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("config", help="a fit config (configs/fit_*.toml)")
     p.add_argument("-n", type=int, default=20, help="random starts (default 20)")
@@ -275,38 +275,48 @@ def main(argv=None) -> int:
     )
     p.add_argument("--quiet", action="store_true", help="no line per run")
     p.add_argument("--json", help="also write the numbers to this file")
-    args = p.parse_args(argv)
-    try:
-        overrides = [parse_assignment(s) for s in args.set]
-        spec = fitting.load_fit_config(args.config, overrides)
-        if args.noise is not None:
-            spec.noise = fitting.Noise(relative=args.noise, seed=args.seed)
-        truth = draw_truth(spec, args.truth_seed) if args.truth_seed is not None else {}
-        truth.update(dict(parse_assignment(s) for s in args.truth_set))
+    return p
+
+
+def _spec(args):
+    """The fit spec of the command line: noise, true values and rendered targets applied."""
+    overrides = [parse_assignment(s) for s in args.set]
+    spec = fitting.load_fit_config(args.config, overrides)
+    if args.noise is not None:
+        spec.noise = fitting.Noise(relative=args.noise, seed=args.seed)
+    truth = draw_truth(spec, args.truth_seed) if args.truth_seed is not None else {}
+    truth.update(dict(parse_assignment(s) for s in args.truth_set))
+    if truth:
+        spec = with_truth(spec, truth)
+        print(
+            "truths"
+            + (f" (seed {args.truth_seed})" if args.truth_seed is not None else "")
+            + ": "
+            + ", ".join(f"{_name(k)} = {v:.6g}" for k, v in truth.items())
+        )
+    if args.target_set:
+        if spec.noise is not None:
+            raise ConfigError("--target-set", "noise is added only to synthetic targets")
+        target_spec = fitting.load_fit_config(
+            target_config(args.config, [parse_assignment(s) for s in args.target_set]),
+            overrides,
+        )
         if truth:
-            spec = with_truth(spec, truth)
-            print(
-                "truths"
-                + (f" (seed {args.truth_seed})" if args.truth_seed is not None else "")
-                + ": "
-                + ", ".join(f"{_name(k)} = {v:.6g}" for k, v in truth.items())
-            )
-        if args.target_set:
-            if spec.noise is not None:
-                raise ConfigError("--target-set", "noise is added only to synthetic targets")
-            target_spec = fitting.load_fit_config(
-                target_config(args.config, [parse_assignment(s) for s in args.target_set]),
-                overrides,
-            )
-            if truth:
-                target_spec = with_truth(target_spec, truth)
-            spec = rendered_targets(spec, target_spec)
-            ts = target_spec.scene.structure
-            print(
-                f"targets rendered with {', '.join(args.target_set)} "
-                f"({ts.grid.bins} bins, {ts.width}x{ts.height}, "
-                f"direct light {ts.direct_light})"
-            )
+            target_spec = with_truth(target_spec, truth)
+        spec = rendered_targets(spec, target_spec)
+        ts = target_spec.scene.structure
+        print(
+            f"targets rendered with {', '.join(args.target_set)} "
+            f"({ts.grid.bins} bins, {ts.width}x{ts.height}, "
+            f"direct light {ts.direct_light})"
+        )
+    return spec
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        spec = _spec(args)
         lists = [(s, parse_stages(s)) for s in args.stages] if args.stages else [(None, None)]
         parameters = [f.path for f in spec.free]
         s = spec.scene.structure

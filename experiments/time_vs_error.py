@@ -156,23 +156,10 @@ def main(argv=None):
     scene = sg.load_scene(args.config)
     ref_settings, settings = sweeps(scene, args.quick)
     reference, ref_first, ref_warm, _ = render_timed(args.config, list(ref_settings.items()), 1)
-    points = []
-    for varied, setting in settings:
-        image, first, warm, _ = render_timed(args.config, list(setting.items()), args.repeats)
-        image = metrics.upsample(image, reference.shape)
-        de = metrics.delta_e_map(image, reference)
-        rmse = metrics.relative_rmse(image, reference)
-        points.append(
-            {
-                "varied": varied,
-                "setting": setting,
-                "first_s": first,
-                "warm_s": warm,
-                "de_mean": float(de.mean()),
-                "de_p95": float(np.percentile(de, 95)),
-                "rel_rmse": rmse,
-            }
-        )
+    points = [
+        measure(args.config, varied, setting, reference, args.repeats)
+        for varied, setting in settings
+    ]
     front = metrics.pareto(points, key=_time_and_error)
     for pt in points:
         pt["pareto"] = pt in front
@@ -196,9 +183,39 @@ def main(argv=None):
             f,
             indent=2,
         )
+    print(f"reference: {ref_settings} ({ref_warm:.2f} s)")
+    print_table(points, default)
+    if not beaten_by:
+        print("defaults: on the Pareto front")
+    else:
+        print(
+            "defaults: NOT on the Pareto front; beaten in time and mean ΔE2000 by "
+            + "; ".join(str(q["varied"]) for q in beaten_by)
+        )
+    plot(points, front, name, args.out)
+    print(f"wrote {args.out / f'time_vs_error_{name}.json'} and .png")
+
+
+def measure(config, varied, setting, reference, repeats) -> dict:
+    """One point of the sweep: a setting's times and its errors against the reference."""
+    image, first, warm, _ = render_timed(config, list(setting.items()), repeats)
+    image = metrics.upsample(image, reference.shape)
+    de = metrics.delta_e_map(image, reference)
+    return {
+        "varied": varied,
+        "setting": setting,
+        "first_s": first,
+        "warm_s": warm,
+        "de_mean": float(de.mean()),
+        "de_p95": float(np.percentile(de, 95)),
+        "rel_rmse": metrics.relative_rmse(image, reference),
+    }
+
+
+def print_table(points, default) -> None:
+    """One row per setting: its knobs, times, errors, and whether it is on the front."""
     keys = sorted({k for pt in points for k in pt["setting"]})
     short = {k: k.split(".")[-1] for k in keys}
-    print(f"reference: {ref_settings} ({ref_warm:.2f} s)")
     header = "  ".join(f"{short[k]:>13}" for k in keys)
     print(
         f"{header}  {'first s':>8} {'warm s':>8} {'ΔE mean':>8} {'ΔE p95':>8} "
@@ -211,15 +228,6 @@ def main(argv=None):
             f"{pt['de_p95']:>8.3f} {pt['rel_rmse']:>9.4f}  {'*' if pt['pareto'] else ''}"
             f"{'  <- defaults' if pt is default else ''}"
         )
-    if not beaten_by:
-        print("defaults: on the Pareto front")
-    else:
-        print(
-            "defaults: NOT on the Pareto front; beaten in time and mean ΔE2000 by "
-            + "; ".join(str(q["varied"]) for q in beaten_by)
-        )
-    plot(points, front, name, args.out)
-    print(f"wrote {args.out / f'time_vs_error_{name}.json'} and .png")
 
 
 if __name__ == "__main__":

@@ -458,22 +458,18 @@ def _time_sg(jobs, repeats, rng):
     timing.time_interleaved(jobs, lambda job: job["obj"].run(), 1, rng, runs_per_round=repeats)
 
 
-def run(args):
-    out = pathlib.Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    LOG["path"] = str(out / "vs_luxcore_luxcore.log")
-    w, h = args.width, args.height
-    base = sg.load_scene(args.config, [("render.width", w), ("render.height", h)])
-    desc = export_scene(base, out / "vs_luxcore_scene")
-    _, a, b = _glass(base)
-    glass = desc["glass"]["material"]
-    rng = random.Random(0)
-    load = {"start": os.getloadavg()[0]}
+def _spectralgrad_jobs(args):
+    """The spectralgrad reference and one job per knob setting, its error against it.
 
+    **Returns:**
+
+    `(reference image, its seconds, jobs)`; each job holds `knobs`, the renderer
+    (`obj`), an empty `times` list and `rel_rmse` on the reference's rainbow.
+    """
+    w, h = args.width, args.height
     print(f"spectralgrad reference {args.sg_reference} ...", flush=True)
     t = time.perf_counter()
-    sg_ref_r = SpectralgradRenderer(args.config, args.sg_reference, w, h)
-    sg_ref = sg_ref_r.last
+    sg_ref = SpectralgradRenderer(args.config, args.sg_reference, w, h).last
     sg_ref_s = time.perf_counter() - t
     mask_sg = rainbow_mask(sg_ref)
     jobs = []
@@ -482,11 +478,20 @@ def run(args):
         err = math.sqrt(metrics.relative_sq_error(r.last, sg_ref, mask_sg))
         jobs.append({"knobs": list(knobs), "obj": r, "times": [], "rel_rmse": err})
         print(f"  spectralgrad {knobs}: first call {r.first_call_s:.2f} s, error {err:.4f}")
+    return sg_ref, sg_ref_s, jobs
 
-    # Interleave: spectralgrad timings, LuxCore run 1, timings, LuxCore run 2, timings.
-    _time_sg(jobs, args.repeats, rng)
+
+def _luxcore_runs(args, desc, cache, jobs, rng, load):
+    """LuxCore's two runs (seeds 1 and 2), a round of spectralgrad timings after each.
+
+    With `args.reuse_luxcore` the runs come from `cache`, else they are saved
+    there. The 1-minute load average is noted in `load` before each run.
+
+    **Returns:**
+
+    `(runs, info)`: each run a list of snapshots (see `luxcore_render`).
+    """
     runs = []
-    cache = out / "vs_luxcore_runs.npz"
     for seed in (1, 2):
         load[f"luxcore_{seed}"] = os.getloadavg()[0]
         if args.reuse_luxcore:
@@ -511,6 +516,50 @@ def run(args):
             info=json.dumps(lux_info),
             **{f"run{i + 1}_{k}": s["image"] for i, r in enumerate(runs) for k, s in enumerate(r)},
         )
+    return runs, lux_info
+
+
+def _combine_runs(lux_pts):
+    """LuxCore's curve: the two runs' points at each snapshot time, combined in quadrature."""
+    by_t = {}
+    for t_s, e, _seed in lux_pts:
+        by_t.setdefault(round(math.log2(max(t_s, 1e-3))), []).append((t_s, e))
+    return sorted(
+        (statistics.mean(p[0] for p in v), math.sqrt(statistics.mean(p[1] ** 2 for p in v)))
+        for v in by_t.values()
+    )
+
+
+def _levels(jobs, lux_curve, slope, intercept, levels):
+    """Each renderer's time at each error level (LuxCore's extrapolated along its fit)."""
+    sg_front = metrics.pareto([(j["time_s"], j["rel_rmse"], j) for j in jobs])
+    extrapolate = {}
+    if slope < 0:
+        extrapolate["luxcore"] = lambda level: math.exp((math.log(level) - intercept) / slope)
+    rows = metrics.times_at_levels(
+        {"spectralgrad": sg_front, "luxcore": metrics.pareto(lux_curve)}, levels, extrapolate
+    )
+    for row in rows:
+        row["ratio"] = row["ratio"]["luxcore"]
+    return rows
+
+
+def run(args):
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    LOG["path"] = str(out / "vs_luxcore_luxcore.log")
+    w, h = args.width, args.height
+    base = sg.load_scene(args.config, [("render.width", w), ("render.height", h)])
+    desc = export_scene(base, out / "vs_luxcore_scene")
+    _, a, b = _glass(base)
+    glass = desc["glass"]["material"]
+    rng = random.Random(0)
+    load = {"start": os.getloadavg()[0]}
+
+    sg_ref, sg_ref_s, jobs = _spectralgrad_jobs(args)
+    # Interleave: spectralgrad timings, LuxCore run 1, timings, LuxCore run 2, timings.
+    _time_sg(jobs, args.repeats, rng)
+    runs, lux_info = _luxcore_runs(args, desc, out / "vs_luxcore_runs.npz", jobs, rng, load)
     load["end"] = os.getloadavg()[0]
     lux_ref = 0.5 * (runs[0][-1]["image"] + runs[1][-1]["image"])
     mask_lux = rainbow_mask(lux_ref)
@@ -518,26 +567,10 @@ def run(args):
 
     for job in jobs:
         job["time_s"] = statistics.median(job["times"])
-    sg_front = metrics.pareto([(j["time_s"], j["rel_rmse"], j) for j in jobs])
-    # LuxCore: the two runs' points at each snapshot time, combined in quadrature.
-    by_t = {}
-    for t_s, e, _seed in lux_pts:
-        by_t.setdefault(round(math.log2(max(t_s, 1e-3))), []).append((t_s, e))
-    lux_curve = sorted(
-        (statistics.mean(p[0] for p in v), math.sqrt(statistics.mean(p[1] ** 2 for p in v)))
-        for v in by_t.values()
-    )
+    lux_curve = _combine_runs(lux_pts)
     fit_pts = [p for p in lux_curve if p[0] >= args.fit_from and p[1] > 0] or lux_curve[-3:]
     slope, intercept = metrics.power_law([p[0] for p in fit_pts], [p[1] for p in fit_pts])
-    lux_front = metrics.pareto(lux_curve)
-    extrapolate = {}
-    if slope < 0:
-        extrapolate["luxcore"] = lambda level: math.exp((math.log(level) - intercept) / slope)
-    levels = metrics.times_at_levels(
-        {"spectralgrad": sg_front, "luxcore": lux_front}, args.levels, extrapolate
-    )
-    for row in levels:
-        row["ratio"] = row["ratio"]["luxcore"]
+    levels = _levels(jobs, lux_curve, slope, intercept, args.levels)
 
     geometry = measure_geometry(args, desc, sg_ref, lux_ref, a, b)
     results = {

@@ -507,69 +507,8 @@ def run(args):
     )
     desc = export_scene(base, out / "vs_mitsuba_scene")
     reference, ref_info = _reference(desc, args, out)
-
-    jobs = []
-    for sampler, spps in args.mitsuba.items():
-        mr = MitsubaRenderer(desc, args.width, args.height, sampler, args.film, args.variant)
-        for spp in spps:
-            if spp <= 128:
-                mr.run(spp)  # warm-up: compiles this spp's kernel (about 0.3 s)
-            # (above 128 spp the compile is a few per cent of one run; the median drops it)
-            jobs.append(
-                {
-                    "renderer": "mitsuba",
-                    "sampler": sampler,
-                    "spp": spp,
-                    "obj": mr,
-                    "run": (lambda mr=mr, spp=spp: mr.run(spp)),
-                    "times": [],
-                    "errors": [],
-                }
-            )
-    print(f"Mitsuba {mr.mi.__version__}, variant {mr.variant}, film {args.film}")
-    for density, ss, bins in args.sg_knobs:
-        r = SpectralgradRenderer(
-            args.config, density, ss, bins, args.width, args.height, args.chunk
-        )
-        jobs.append(
-            {
-                "renderer": "spectralgrad",
-                "texel_density": density,
-                "supersampling": ss,
-                "bins": bins,
-                "texels": r.scene.structure.texel_count,
-                "first_call_s": r.first_call_s,
-                "obj": r,
-                "run": r.run,
-                "times": [],
-                "errors": [],
-            }
-        )
-
-    def keep_error(job, out):
-        img = job["obj"].image(out)
-        if job["renderer"] == "mitsuba" or not job["errors"]:
-            # Mitsuba's error differs per seed: keep each (their RMS is reported).
-            job["errors"].append(metrics.relative_rmse(img, reference))
-            job["image"] = img
-
-    timing.time_interleaved(
-        jobs,
-        lambda job: job["run"](),
-        args.repeats,
-        random.Random(0),
-        min_runs=args.min_runs,
-        budget_s=args.job_budget,
-        after=keep_error,
-    )
-    for job in jobs:
-        job["runs"] = len(job["times"])
-        job["time_s"] = statistics.median(job["times"])
-        job["rel_rmse"] = float(np.sqrt(np.mean(np.square(job["errors"]))))
-        job["mean_delta_e2000"] = metrics.mean_delta_e(job["image"], reference)
-        if job["renderer"] == "spectralgrad":
-            job["camera_only_s"] = job["obj"].camera_only_s()
-
+    jobs, mr = _jobs(args, desc)
+    _time_jobs(jobs, reference, args)
     groups = {"spectralgrad": [j for j in jobs if j["renderer"] == "spectralgrad"]}
     for sampler in args.mitsuba:
         groups[f"mitsuba/{sampler}"] = [j for j in jobs if j.get("sampler") == sampler]
@@ -607,6 +546,83 @@ def run(args):
     draw_images(out / "vs_mitsuba_images.png", jobs, reference, args.levels)
     print(f"wrote {out}/vs_mitsuba.json, vs_mitsuba_plot.png, vs_mitsuba_images.png")
     return results
+
+
+def _jobs(args, desc):
+    """One job per Mitsuba sampler and spp, and per spectralgrad knob setting.
+
+    **Returns:**
+
+    `(jobs, the last MitsubaRenderer)`: each job a dict with the renderer's
+    knobs, `obj` (the renderer), `run` (one render) and empty `times` and
+    `errors` lists.
+    """
+    jobs = []
+    for sampler, spps in args.mitsuba.items():
+        mr = MitsubaRenderer(desc, args.width, args.height, sampler, args.film, args.variant)
+        for spp in spps:
+            if spp <= 128:
+                mr.run(spp)  # warm-up: compiles this spp's kernel (about 0.3 s)
+            # (above 128 spp the compile is a few per cent of one run; the median drops it)
+            jobs.append(
+                {
+                    "renderer": "mitsuba",
+                    "sampler": sampler,
+                    "spp": spp,
+                    "obj": mr,
+                    "run": (lambda mr=mr, spp=spp: mr.run(spp)),
+                    "times": [],
+                    "errors": [],
+                }
+            )
+    print(f"Mitsuba {mr.mi.__version__}, variant {mr.variant}, film {args.film}")
+    for density, ss, bins in args.sg_knobs:
+        r = SpectralgradRenderer(
+            args.config, density, ss, bins, args.width, args.height, args.chunk
+        )
+        jobs.append(
+            {
+                "renderer": "spectralgrad",
+                "texel_density": density,
+                "supersampling": ss,
+                "bins": bins,
+                "texels": r.scene.structure.texel_count,
+                "first_call_s": r.first_call_s,
+                "obj": r,
+                "run": r.run,
+                "times": [],
+                "errors": [],
+            }
+        )
+    return jobs, mr
+
+
+def _time_jobs(jobs, reference, args):
+    """Time the jobs in interleaved rounds; each job's time, error and mean ΔE2000."""
+
+    def keep_error(job, out):
+        img = job["obj"].image(out)
+        if job["renderer"] == "mitsuba" or not job["errors"]:
+            # Mitsuba's error differs per seed: keep each (their RMS is reported).
+            job["errors"].append(metrics.relative_rmse(img, reference))
+            job["image"] = img
+
+    timing.time_interleaved(
+        jobs,
+        lambda job: job["run"](),
+        args.repeats,
+        random.Random(0),
+        min_runs=args.min_runs,
+        budget_s=args.job_budget,
+        after=keep_error,
+    )
+    for job in jobs:
+        job["runs"] = len(job["times"])
+        job["time_s"] = statistics.median(job["times"])
+        job["rel_rmse"] = float(np.sqrt(np.mean(np.square(job["errors"]))))
+        job["mean_delta_e2000"] = metrics.mean_delta_e(job["image"], reference)
+        if job["renderer"] == "spectralgrad":
+            job["camera_only_s"] = job["obj"].camera_only_s()
 
 
 def _knobs(j):
