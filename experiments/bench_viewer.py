@@ -51,14 +51,110 @@ def _wait(predicate, timeout=120.0):
     raise TimeoutError("no frame")
 
 
+def _orbit(cam):
+    """A function of an angle to the camera `cam` turned by it about the vertical axis."""
+    import numpy as np
+
+    from spectralgrad.viewer.camera import browser_camera
+
+    centre = np.asarray(cam.look_at)
+    eye = np.asarray(cam.position)
+
+    def pose(angle):
+        rel = eye - centre
+        c, s = math.cos(angle), math.sin(angle)
+        moved = centre + np.array([c * rel[0] + s * rel[2], rel[1], -s * rel[0] + c * rel[2]])
+        wxyz, position = browser_camera(moved, centre, (0.0, 1.0, 0.0))
+        return cam._replace(position=tuple(position), wxyz=tuple(wxyz))
+
+    return pose
+
+
+def _arrival_of(page, tab, k):
+    """When frame k reached the page.
+
+    Frame k reaches the page first of the frames sent after its send was queued
+    (one websocket, in order; each move waits for its frame).
+    """
+    from spectralgrad.viewer import browser
+
+    end = tab.timings[k][1] - 0.002  # Date.now() has 1 ms steps
+
+    def first():
+        later = [a for a in browser.arrivals(page) if a >= end]
+        return min(later) if later else None
+
+    return _wait(first)
+
+
+def _frame_after(tab, posted, kind=None):
+    """The index of the first frame started at or after `posted` (of `kind`, if given)."""
+    from spectralgrad.viewer.worker import STILL_AFTER
+
+    def find():
+        for i, (start, _, k, _) in enumerate(tab.timings):
+            if start >= posted and (kind is None or k == kind):
+                return i + 1  # +1: 0 is falsy
+        return None
+
+    return _wait(find, timeout=STILL_AFTER + 120) - 1
+
+
+def _time_moves(page, tab, pose, moves):
+    """A drag of `moves` camera moves, then the still frame.
+
+    **Returns:**
+
+    `(moving, served, still)`: each move's time to the page and on the server,
+    and the still frame's time to the page, in ms.
+    """
+    moving, served = [], []
+    for i in range(moves):
+        posted = time.time()
+        tab.set_camera(pose(0.01 * (i + 1)))
+        k = _frame_after(tab, posted)
+        moving.append((_arrival_of(page, tab, k) - posted) * 1000)
+        start, end, _, _ = tab.timings[k]
+        served.append((end - start) * 1000)
+        time.sleep(0.02)  # a drag's next move; shorter than STILL_AFTER
+    k = _frame_after(tab, posted, "still")
+    still = (_arrival_of(page, tab, k) - tab.timings[k][0]) * 1000
+    return moving, served, still
+
+
+def _time_relights(page, tab, scene, slider_moves):
+    """`slider_moves` moves of a slider that relights (the glass's index, else a lamp).
+
+    **Returns:**
+
+    `(path, relight)`: the slider's parameter and each move's time to the page in ms.
+    """
+    from spectralgrad.viewer.worker import STILL_AFTER
+
+    relight = []
+    if scene.structure.optics.any_dielectric and "glass" in scene.params["materials"]:
+        path, base, step = "materials.glass.index_coefficient", 0.5, 0.02
+    else:
+        name = next(iter(scene.params["lights"]))
+        path = f"lights.{name}.intensity"
+        base = float(scene.params["lights"][name]["intensity"])
+        step = 0.05 * base
+    for i in range(slider_moves):
+        posted = time.time()
+        tab.set_value(path, None, base + step * (i + 1))
+        k = _frame_after(tab, posted)
+        assert tab.timings[k][3]  # relit
+        relight.append((_arrival_of(page, tab, k) - posted) * 1000)
+        time.sleep(STILL_AFTER + 0.3)  # let the still frame go out too
+    return path, relight
+
+
 def bench(config: str, moves: int, slider_moves: int, overrides=()) -> dict:
     import jax
-    import numpy as np
 
     import spectralgrad as sg
     from spectralgrad.viewer import browser
     from spectralgrad.viewer.server import view
-    from spectralgrad.viewer.worker import STILL_AFTER
 
     scene = sg.load_scene(config, list(overrides))
     t0 = time.perf_counter()
@@ -75,66 +171,8 @@ def bench(config: str, moves: int, slider_moves: int, overrides=()) -> dict:
             _wait(lambda: tab.last is not None and tab.last.kind == "still")
             time.sleep(0.5)
             cam = tab.last.camera
-            centre = np.asarray(cam.look_at)
-            eye = np.asarray(cam.position)
-            from spectralgrad.viewer.camera import browser_camera
-
-            def pose(angle):
-                rel = eye - centre
-                c, s = math.cos(angle), math.sin(angle)
-                moved = centre + np.array(
-                    [c * rel[0] + s * rel[2], rel[1], -s * rel[0] + c * rel[2]]
-                )
-                wxyz, position = browser_camera(moved, centre, (0.0, 1.0, 0.0))
-                return cam._replace(position=tuple(position), wxyz=tuple(wxyz))
-
-            # Frame k reaches the page first of the frames sent after its send was
-            # queued (one websocket, in order; each move waits for its frame).
-            def arrival_of(k):
-                end = tab.timings[k][1] - 0.002  # Date.now() has 1 ms steps
-
-                def first():
-                    later = [a for a in browser.arrivals(page) if a >= end]
-                    return min(later) if later else None
-
-                return _wait(first)
-
-            def frame_after(posted, kind=None):
-                def find():
-                    for i, (start, _, k, _) in enumerate(tab.timings):
-                        if start >= posted and (kind is None or k == kind):
-                            return i + 1  # +1: 0 is falsy
-                    return None
-
-                return _wait(find, timeout=STILL_AFTER + 120) - 1
-
-            moving, served = [], []
-            for i in range(moves):
-                posted = time.time()
-                tab.set_camera(pose(0.01 * (i + 1)))
-                k = frame_after(posted)
-                moving.append((arrival_of(k) - posted) * 1000)
-                start, end, _, _ = tab.timings[k]
-                served.append((end - start) * 1000)
-                time.sleep(0.02)  # a drag's next move; shorter than STILL_AFTER
-            k = frame_after(posted, "still")
-            still = (arrival_of(k) - tab.timings[k][0]) * 1000
-
-            relight = []
-            if scene.structure.optics.any_dielectric and "glass" in scene.params["materials"]:
-                path, base, step = "materials.glass.index_coefficient", 0.5, 0.02
-            else:
-                name = next(iter(scene.params["lights"]))
-                path = f"lights.{name}.intensity"
-                base = float(scene.params["lights"][name]["intensity"])
-                step = 0.05 * base
-            for i in range(slider_moves):
-                posted = time.time()
-                tab.set_value(path, None, base + step * (i + 1))
-                k = frame_after(posted)
-                assert tab.timings[k][3]  # relit
-                relight.append((arrival_of(k) - posted) * 1000)
-                time.sleep(STILL_AFTER + 0.3)  # let the still frame go out too
+            moving, served, still = _time_moves(page, tab, _orbit(cam), moves)
+            path, relight = _time_relights(page, tab, scene, slider_moves)
             out.update(
                 moving_size=viewer.sizes["moving"][:2],
                 still_size=viewer.sizes["still"][:2],
