@@ -28,7 +28,7 @@ import jax
 from experiments.timing import warm_time
 
 
-def main(argv=None):
+def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("config", nargs="?", default="configs/room.toml")
     p.add_argument("--width", type=int)
@@ -50,12 +50,26 @@ def main(argv=None):
         "--cases", default=",".join(GRAD_CASES), help="with --grad: which of lightmap,camera,full"
     )
     p.add_argument("--grad-case", choices=GRAD_CASES, help=argparse.SUPPRESS)
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv=None):
+    args = _parser().parse_args(argv)
     if args.grad_case:
         return grad_case(args)
     if args.grad:
         return grad_table(args, argv if argv is not None else sys.argv[1:])
+    rows = render_times(args)
+    width = max(map(len, rows))
+    for k, v in rows.items():
+        print(f"{k:<{width}}  {v:.4g}" if isinstance(v, float) else f"{k:<{width}}  {v}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(rows, f, indent=2)
 
+
+def render_times(args) -> dict:
+    """Import, load, compile, first-call and warm times of the render, and peak memory."""
     t0 = time.perf_counter()
     import spectralgrad as sg
     from spectralgrad.passes import compose as renderer
@@ -109,12 +123,7 @@ def main(argv=None):
     }
     if args.breakdown:
         rows.update(breakdown(st, data, params, lightmap, timed))
-    width = max(map(len, rows))
-    for k, v in rows.items():
-        print(f"{k:<{width}}  {v:.4g}" if isinstance(v, float) else f"{k:<{width}}  {v}")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(rows, f, indent=2)
+    return rows
 
 
 def breakdown(st, data, params, lightmap, timed) -> dict:
