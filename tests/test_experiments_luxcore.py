@@ -20,7 +20,6 @@ import experiments.vs_luxcore as vl
 import spectralgrad as sg
 from experiments import export, metrics
 from spectralgrad.errors import ConfigError
-from spectralgrad.geometry.world import build_world
 from spectralgrad.passes import beams
 from spectralgrad.passes.paths import trace_paths
 
@@ -44,17 +43,14 @@ def _props(text: str) -> dict[str, str]:
 
 
 def test_ply_files_hold_spectralgrads_triangles(scene, tmp_path):
+    # export.material_triangles is checked against the world in test_experiments_mitsuba.
     desc = vl.export_scene(scene, tmp_path)
-    world = build_world(scene.structure, scene.data, scene.params)
-    tri = np.asarray(world.tri, np.float64)
-    material = np.asarray(scene.data["tri_material"])
-    total = 0
-    for index, name in enumerate(scene.structure.material_names):
+    triangles = export.material_triangles(scene)
+    assert set(desc["materials"]) == set(triangles) == {"glass", "wall", "screen"}
+    for name, tris in triangles.items():
         back = export.read_ply(desc["materials"][name]["ply"]).astype(np.float64)
-        np.testing.assert_allclose(back, tri[material == index], atol=1e-5)
-        total += len(back)
-    assert total == scene.structure.triangle_count
-    assert set(desc["materials"]) == {"glass", "wall", "screen"}
+        np.testing.assert_allclose(back, tris, atol=1e-5)
+    assert sum(map(len, triangles.values())) == scene.structure.triangle_count
     json.dumps(desc)  # plain data
 
 
