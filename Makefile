@@ -47,4 +47,4 @@ reference: $(STAMP)
 	$(BIN)/python -c "from spectralgrad.config.schema import update_reference; update_reference('docs/config.md')"
 
 bench: $(STAMP)
-	$(BIN)/python experiments/bench_render.py configs/room.toml
+	$(BIN)/python -m experiments.bench_render configs/room.toml

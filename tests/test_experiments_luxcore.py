@@ -9,7 +9,6 @@ needs pyluxcore and is skipped without it.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import pathlib
@@ -17,25 +16,14 @@ import pathlib
 import numpy as np
 import pytest
 
+import experiments.vs_luxcore as vl
 import spectralgrad as sg
+from experiments import export, metrics
 from spectralgrad.errors import ConfigError
-from spectralgrad.geometry.world import build_world
 from spectralgrad.io.beam_paths import trace_paths
 from spectralgrad.passes import beams
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-
-
-def _load_experiment():
-    spec = importlib.util.spec_from_file_location(
-        "vs_luxcore", ROOT / "experiments" / "vs_luxcore.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-vl = _load_experiment()
 
 
 @pytest.fixture(scope="module")
@@ -55,17 +43,14 @@ def _props(text: str) -> dict[str, str]:
 
 
 def test_ply_files_hold_spectralgrads_triangles(scene, tmp_path):
+    # export.material_triangles is checked against the world in test_experiments_mitsuba.
     desc = vl.export_scene(scene, tmp_path)
-    world = build_world(scene.structure, scene.data, scene.params)
-    tri = np.asarray(world.tri, np.float64)
-    material = np.asarray(scene.data["tri_material"])
-    total = 0
-    for index, name in enumerate(scene.structure.material_names):
-        back = vl.vm.read_ply(desc["materials"][name]["ply"]).astype(np.float64)
-        np.testing.assert_allclose(back, tri[material == index], atol=1e-5)
-        total += len(back)
-    assert total == scene.structure.triangle_count
-    assert set(desc["materials"]) == {"glass", "wall", "screen"}
+    triangles = export.material_triangles(scene)
+    assert set(desc["materials"]) == set(triangles) == {"glass", "wall", "screen"}
+    for name, tris in triangles.items():
+        back = export.read_ply(desc["materials"][name]["ply"]).astype(np.float64)
+        np.testing.assert_allclose(back, tris, atol=1e-5)
+    assert sum(map(len, triangles.values())) == scene.structure.triangle_count
     json.dumps(desc)  # plain data
 
 
@@ -159,9 +144,9 @@ def test_metrics():
     ref = np.ones((4, 4, 3))
     mask = vl.rainbow_mask(ref)
     assert mask.all()
-    assert math.sqrt(vl.region_sq_error(ref * 1.1, ref, mask)) == pytest.approx(0.1)
+    assert math.sqrt(metrics.relative_sq_error(ref * 1.1, ref, mask)) == pytest.approx(0.1)
     ts = np.array([1.0, 4.0, 16.0])
-    slope, intercept = vl.fit_slope(ts, 0.3 * ts**-0.5)
+    slope, intercept = metrics.power_law(ts, 0.3 * ts**-0.5)
     assert slope == pytest.approx(-0.5) and math.exp(intercept) == pytest.approx(0.3)
     line = np.zeros((1, 100, 3))
     line[0, 10:30] = 1.0
