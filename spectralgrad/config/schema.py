@@ -352,7 +352,7 @@ MATERIAL = {
         None,
         "linear: n at reference_wavelength (default 1.5168)",
         "",
-        low=0.0,
+        low=1.0,
         open_low=True,
         only_for=_DIELECTRIC,
     ),
