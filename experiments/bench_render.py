@@ -58,8 +58,8 @@ def main(argv=None):
 
     t0 = time.perf_counter()
     import spectralgrad as sg
+    from spectralgrad.config.paths import parse_assignment
     from spectralgrad.passes import compose as renderer
-    from spectralgrad.scene.load import parse_assignment
 
     t_import = time.perf_counter() - t0
     overrides = [parse_assignment(s) for s in args.set]
@@ -201,8 +201,8 @@ def grad_case(args) -> None:
     import numpy as np
 
     import spectralgrad as sg
+    from spectralgrad.config.paths import parse_assignment
     from spectralgrad.passes import compose as renderer
-    from spectralgrad.scene.load import parse_assignment
 
     overrides = [parse_assignment(s) for s in args.set]
     if args.width:

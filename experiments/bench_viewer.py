@@ -160,7 +160,7 @@ def main(argv=None):
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--json")
     args = p.parse_args(argv)
-    from spectralgrad.scene.load import parse_assignment
+    from spectralgrad.config.paths import parse_assignment
 
     overrides = [parse_assignment(s) for s in args.set]
     rows = [bench(c, args.moves, args.slider_moves, overrides) for c in args.configs]

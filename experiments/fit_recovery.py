@@ -43,9 +43,9 @@ import time
 
 import numpy as np
 
+from spectralgrad.config.paths import parse_assignment
 from spectralgrad.errors import ConfigError
 from spectralgrad.fit import solve as fitting
-from spectralgrad.scene.load import parse_assignment
 
 
 def parse_stages(text: str) -> list[fitting.Stage]:

@@ -26,10 +26,10 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 import spectralgrad as sg
+from spectralgrad.config.paths import parse_assignment
 from spectralgrad.geometry.world import build_world
 from spectralgrad.passes import beams
 from spectralgrad.passes.paths import trace_paths
-from spectralgrad.scene.load import parse_assignment
 from spectralgrad.spectra import observer
 from spectralgrad.spectra.materials import evaluate_spectra, fold
 

@@ -37,7 +37,7 @@ def scene_configs(folder: pathlib.Path = CONFIGS) -> list[pathlib.Path]:
 
 def render_all(out: pathlib.Path, overrides: list[str]) -> None:
     import spectralgrad as sg
-    from spectralgrad.scene.load import parse_assignment
+    from spectralgrad.config.paths import parse_assignment
 
     out.mkdir(parents=True, exist_ok=True)
     sets = [parse_assignment(s) for s in overrides]

@@ -40,7 +40,7 @@ VERTEX = np.array([4.0, 3.42265, 4.0])
 
 
 def prism_scene(**over) -> dict:
-    from spectralgrad.scene.load import set_by_path
+    from spectralgrad.config.paths import set_by_path
 
     cfg = {
         "wavelengths": {"start": 380.0, "end": 720.0, "bins": 17},

@@ -7,7 +7,7 @@ import copy
 import jax.numpy as jnp
 import numpy as np
 
-from spectralgrad.scene.load import set_by_path
+from spectralgrad.config.paths import set_by_path
 
 
 def plane_scene(**over) -> dict:

@@ -15,9 +15,10 @@ import pytest
 
 import spectralgrad as sg
 from spectralgrad.cli.main import main
+from spectralgrad.config.paths import set_by_path
 from spectralgrad.passes.paths import trace_paths
 from spectralgrad.scene.aim import aim_beam
-from spectralgrad.scene.load import load_config, set_by_path
+from spectralgrad.scene.load import load_config
 
 # SCHOTT data sheets: n_d at 587.56 nm.
 N_D = {"N-BK7": 1.51680, "N-SF11": 1.78472}

@@ -12,7 +12,8 @@ import pytest
 from spectralgrad.cli.main import main
 from spectralgrad.errors import ConfigError
 from spectralgrad.passes.compose import render
-from spectralgrad.scene.load import describe, load_scene
+from spectralgrad.scene.describe import describe
+from spectralgrad.scene.load import load_scene
 from spectralgrad.spectra import observer
 from tests.helpers import plane_scene
 

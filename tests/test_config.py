@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 import spectralgrad as sg
-from spectralgrad.scene.load import describe, parse_assignment
+from spectralgrad.config.paths import parse_assignment
+from spectralgrad.scene.describe import describe
 
 from .helpers import plane_scene
 

@@ -18,7 +18,8 @@ from spectralgrad.geometry.world import build_world
 from spectralgrad.optics import dielectric
 from spectralgrad.passes import beams
 from spectralgrad.passes import compose as render_mod
-from spectralgrad.scene.load import describe
+from spectralgrad.scene.describe import describe
+from spectralgrad.scene.describe import passes as scene_passes
 
 from .test_dispersion import _beam_scene, _trace
 
@@ -39,7 +40,7 @@ def _band_scene(tmp_path, drop=True, **over):
 
 
 def _beam_line(scene):
-    return dict((n, w) for n, _, w in scene.structure.passes())["beam pass (dispersion)"]
+    return dict((n, w) for n, _, w in scene_passes(scene.structure))["beam pass (dispersion)"]
 
 
 def test_a_band_limited_csv_beam_is_traced_only_in_its_band(tmp_path):

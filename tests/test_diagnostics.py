@@ -8,8 +8,9 @@ import pytest
 
 import spectralgrad as sg
 from spectralgrad.cli.main import main
+from spectralgrad.config.paths import set_by_path
 from spectralgrad.scene import diagnostics
-from spectralgrad.scene.load import load_config, set_by_path
+from spectralgrad.scene.load import load_config
 
 SCENE = """
 [render]

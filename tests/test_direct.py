@@ -22,8 +22,8 @@ import numpy as np
 import pytest
 
 import spectralgrad as sg
+from spectralgrad.config.paths import get_by_path
 from spectralgrad.passes.camera import project
-from spectralgrad.scene.load import get_by_path
 from spectralgrad.spectra.observer import linear_srgb_to_xyz
 
 from .helpers import plane_scene

@@ -11,11 +11,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import spectralgrad as sg
+from spectralgrad.config.paths import set_by_path
 from spectralgrad.geometry.world import build_world
 from spectralgrad.optics import dielectric
 from spectralgrad.passes import beams
 from spectralgrad.passes import compose as render_mod
-from spectralgrad.scene.load import set_by_path
+from spectralgrad.scene.describe import passes as scene_passes
 
 from .helpers import central_difference
 
@@ -456,12 +457,12 @@ def test_image_gradient_wrt_index_parameters_matches_central_differences():
 
 def test_beam_pass_skips_without_dielectric_or_beam():
     plain = sg.load_scene(_beam_scene(**{"materials.glass": {"diffuse": 0.5}}))
-    line = dict((n, (r, w)) for n, r, w in plain.structure.passes())["beam pass (dispersion)"]
+    line = dict((n, (r, w)) for n, r, w in scene_passes(plain.structure))["beam pass (dispersion)"]
     assert line == (False, "no dielectric material")
     nobeam = prism_scene()
-    line = dict((n, (r, w)) for n, r, w in sg.load_scene(nobeam).structure.passes())
+    line = dict((n, (r, w)) for n, r, w in scene_passes(sg.load_scene(nobeam).structure))
     assert line["beam pass (dispersion)"] == (False, "no beam source")
-    runs = dict((n, r) for n, r, _ in sg.load_scene(_beam_scene()).structure.passes())
+    runs = dict((n, r) for n, r, _ in scene_passes(sg.load_scene(_beam_scene()).structure))
     assert runs["beam pass (dispersion)"]
 
 

@@ -22,6 +22,7 @@ from hypothesis import strategies as st
 
 import spectralgrad as sg
 from spectralgrad.passes.camera import project
+from spectralgrad.scene.describe import passes as scene_passes
 from spectralgrad.spectra import fluorescence, materials, observer
 from spectralgrad.spectra.spectrum import WavelengthGrid
 
@@ -414,7 +415,7 @@ def test_a_scene_without_fluorescent_material_does_no_fluorescence_work(monkeypa
     assert spectra.reradiation == ()
     materials.fold(scene.data["cmf"], spectra)
     assert (scene.structure.grid.start, scene.structure.grid.bins) == (360.0, 16)
-    assert ("fluorescence", False, "no fluorescent material") in scene.structure.passes()
+    assert ("fluorescence", False, "no fluorescent material") in scene_passes(scene.structure)
     with pytest.raises(AssertionError, match="fluorescence work"):
         materials.evaluate_spectra(*_parts(sg.load_scene(_fluorescent_plane())))
 
@@ -541,7 +542,10 @@ def test_measured_matrix_is_resampled_stokes_masked_and_checked(tmp_path):
     assert f.shape == (24, 24) and np.all(f >= 0) and np.all(np.triu(f, 1) == 0)
     # Far below the diagonal the bilinear data is 1e-3 per nm; a 10 nm bin holds 1e-2.
     assert np.isclose(f[20, 5], 1e-2)
-    assert "measured matrix" in dict((p[0], p[2]) for p in scene.structure.passes())["fluorescence"]
+    assert (
+        "measured matrix"
+        in dict((p[0], p[2]) for p in scene_passes(scene.structure))["fluorescence"]
+    )
 
     _write_matrix(tmp_path / "bright.csv", wl, wl, values * 10)
     cfg["materials"]["grey"]["fluorescence"]["file"] = str(tmp_path / "bright.csv")

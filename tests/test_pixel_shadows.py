@@ -19,6 +19,7 @@ import pytest
 
 import spectralgrad as sg
 from spectralgrad.scene import load as scene_mod
+from spectralgrad.scene.describe import passes as scene_passes
 
 from .helpers import central_difference, plane_scene
 
@@ -168,9 +169,9 @@ def test_pixel_shadows_false_is_the_texel_rule_and_info_says_which():
     on = sg.load_scene(_config()).structure
     off = sg.load_scene(_config(**{"render.pixel_shadows": False})).structure
     assert on.pixel_shadows and not off.pixel_shadows
-    line = dict((name, why) for name, _, why in on.passes())["shadow rays"]
+    line = dict((name, why) for name, _, why in scene_passes(on))["shadow rays"]
     assert "shadow-edge pixels" in line
-    line = dict((name, why) for name, _, why in off.passes())["shadow rays"]
+    line = dict((name, why) for name, _, why in scene_passes(off))["shadow rays"]
     assert "shadow-edge" not in line
 
 

@@ -8,9 +8,11 @@ import numpy as np
 import pytest
 
 from spectralgrad.cli.main import main
+from spectralgrad.config.paths import set_by_path
 from spectralgrad.io import images as io
 from spectralgrad.passes.compose import render
-from spectralgrad.scene.load import describe, load_scene, set_by_path
+from spectralgrad.scene.describe import describe
+from spectralgrad.scene.load import load_scene
 from spectralgrad.spectra import observer
 from tests.helpers import plane_scene
 from tests.test_dispersion import _beam_scene

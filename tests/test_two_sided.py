@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 
 import spectralgrad as sg
+from spectralgrad.config.paths import set_by_path
 from spectralgrad.geometry import shapes as geometry
 from spectralgrad.scene import diagnostics
-from spectralgrad.scene.load import set_by_path
 
 from .helpers import plane_scene
 

@@ -107,7 +107,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _overrides(args) -> list:
-    from spectralgrad.scene.load import parse_assignment
+    from spectralgrad.config.paths import parse_assignment
 
     out = [parse_assignment(text) for text in args.set]
     for key in ("width", "height"):
@@ -121,8 +121,9 @@ def _render(args) -> int:
     from spectralgrad.cli.progress import Progress
     from spectralgrad.io import images as io
     from spectralgrad.passes.compose import render
+    from spectralgrad.scene.checks import check_memory
     from spectralgrad.scene.diagnostics import check_scene
-    from spectralgrad.scene.load import check_memory, load_scene
+    from spectralgrad.scene.load import load_scene
 
     progress = Progress(args.quiet)
     overrides = _overrides(args)
@@ -154,8 +155,9 @@ def _render(args) -> int:
 def _info(args) -> int:
     import warnings
 
+    from spectralgrad.scene.describe import describe
     from spectralgrad.scene.diagnostics import SceneWarning, check_scene
-    from spectralgrad.scene.load import describe, load_scene
+    from spectralgrad.scene.load import load_scene
 
     with warnings.catch_warnings():  # listed below instead
         warnings.simplefilter("ignore", SceneWarning)
@@ -175,7 +177,8 @@ def _trace(args) -> int:
     from spectralgrad.cli.progress import Progress
     from spectralgrad.io import images as io
     from spectralgrad.passes.paths import trace_paths, write_paths
-    from spectralgrad.scene.load import check_memory, load_scene
+    from spectralgrad.scene.checks import check_memory
+    from spectralgrad.scene.load import load_scene
 
     progress = Progress(args.quiet)
     out = io.check_output_path(args.output, formats=(".json",))

@@ -98,7 +98,7 @@ def _leaves(tree, prefix=""):
 def _reflectance_range(structure, params, edges):
     """The least and greatest reflectance of any material over the grid (compiled
     once per structure: evaluating the spectra op by op took ~15 ms on the room)."""
-    from spectralgrad.scene.load import get_by_path
+    from spectralgrad.config.paths import get_by_path
     from spectralgrad.spectra.spectrum import evaluate_spectrum
 
     values = [
@@ -128,15 +128,15 @@ def check_params(scene, params) -> None:
     `ConfigError` naming the first offending dotted path and its value.
     """
     from spectralgrad.optics import dielectric
-    from spectralgrad.scene.load import _check_measured_fluorescence, _check_reflectances
+    from spectralgrad.scene.checks import check_measured_fluorescence, check_reflectances
 
     for path, leaf in _leaves(params):
         _check_leaf(path, np.asarray(leaf))
     with_values = scene.with_params(params)
     lo, hi = _reflectance_range(scene.structure, params, scene.data["edges"])
     if float(lo) < 0 or float(hi) > 1:  # the load-time check decides, and says where
-        _check_reflectances(with_values)
-    _check_measured_fluorescence(with_values)
+        check_reflectances(with_values)
+    check_measured_fluorescence(with_values)
     s = scene.structure
     for name, model in zip(s.material_names, s.optics.index_models):
         if model is not None:

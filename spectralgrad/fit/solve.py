@@ -49,11 +49,13 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from spectralgrad.config.paths import get_by_path, replace
 from spectralgrad.errors import ConfigError, suggest
 from spectralgrad.fit import bijections as transforms
 from spectralgrad.io import images as io
 from spectralgrad.passes.compose import render_image, render_uncached
-from spectralgrad.scene.load import Scene, get_by_path, load_config, load_scene, replace
+from spectralgrad.scene.load import load_config, load_scene
+from spectralgrad.scene.structure import Scene
 from spectralgrad.spectra import observer
 
 __all__ = [

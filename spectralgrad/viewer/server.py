@@ -18,10 +18,12 @@ from typing import Any
 
 import numpy as np
 
+from spectralgrad.config.paths import replace
 from spectralgrad.errors import ConfigError
 from spectralgrad.optics import dielectric
 from spectralgrad.passes.compose import light_scene, render_camera
-from spectralgrad.scene.load import SPARSE_CAMERA_FROM, Scene, replace
+from spectralgrad.scene.load import SPARSE_CAMERA_FROM
+from spectralgrad.scene.structure import Scene
 from spectralgrad.spectra import observer
 
 from . import camera as vcam

@@ -1,0 +1,170 @@
+"""Physical checks on a loaded scene, and the memory it may take.
+
+`load_scene` runs them; `config.checks.check_params` runs the reflectance and
+fluorescence checks again on values given through the Python API, and the
+command line refuses a render with `check_memory`.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import pathlib
+
+import numpy as np
+
+from spectralgrad.config.paths import get_by_path
+from spectralgrad.errors import ConfigError
+from spectralgrad.scene.structure import Scene, Structure
+from spectralgrad.spectra import fluorescence
+from spectralgrad.spectra.spectrum import evaluate_spectrum
+
+__all__ = [
+    "check_extent",
+    "check_range",
+    "check_reflectances",
+    "check_measured_fluorescence",
+    "machine_memory_bytes",
+    "check_memory",
+    "estimated_peak_bytes",
+]
+
+
+def check_extent(world: np.ndarray, where: str, dtype: np.dtype) -> None:
+    """An object's world vertices must be finite, and small enough that squared
+    distances between them stay inside the render's precision."""
+    with np.errstate(all="ignore"):
+        reach = float(np.max(np.abs(world.astype(np.float64))))
+    limit = float(np.sqrt(np.finfo(dtype).max)) / 16
+    if not math.isfinite(reach) or reach > limit:
+        raise ConfigError(
+            where,
+            f"its vertices reach {reach:.3g} world units, beyond the {limit:.1g} that "
+            f"{dtype.name} ray tracing holds; lower its position or scale, or set "
+            'render.precision = "float64"',
+        )
+
+
+def check_range(params: dict, dtype: np.dtype, prefix: str = "") -> None:
+    """Every value must survive the cast to the render's precision (float32 ends
+    near 3.4e38; beyond it a value would become infinite)."""
+    top = np.finfo(dtype).max
+    for key, value in params.items():
+        path = f"{prefix}.{key}" if prefix else key
+        if isinstance(value, dict):
+            check_range(value, dtype, path)
+            continue
+        big = np.abs(np.asarray(value, np.float64)) > top
+        if big.any():
+            raise ConfigError(
+                path,
+                f"is beyond {dtype.name}'s range (about {top:.3g}); set render.precision "
+                '= "float64" or use smaller units',
+                np.asarray(value, np.float64).reshape(-1)[np.argmax(big.reshape(-1))],
+            )
+
+
+def check_reflectances(scene: Scene) -> None:
+    """Reflectances must lie in [0, 1]: a surface may not reflect more than it receives."""
+    for name in scene.structure.material_names:
+        for term in ("diffuse", "ambient", "specular"):
+            path = f"materials.{name}.{term}"
+            if path not in dict(scene.structure.spectra):
+                continue
+            values = np.asarray(
+                evaluate_spectrum(
+                    scene.structure.spectrum_spec(path),
+                    get_by_path(scene.params, path),
+                    scene.data["edges"],
+                )
+            )
+            if values.min() < 0 or values.max() > 1 + 1e-6:
+                raise ConfigError(
+                    path,
+                    "a reflectance must lie in [0, 1]",
+                    values.max() if values.max() > 1 else values.min(),
+                )
+
+
+def check_measured_fluorescence(scene: Scene) -> None:
+    """A measured matrix plus the reflectance may not return more photons than arrive."""
+    s = scene.structure
+    for name, kind in zip(s.material_names, s.material_fluorescence):
+        if kind != "dense":
+            continue
+        path = f"materials.{name}.diffuse"
+        kd = np.asarray(
+            evaluate_spectrum(s.spectrum_spec(path), get_by_path(scene.params, path), s.grid.edges)
+        )
+        emitted = fluorescence.photon_fractions(scene.data[f"reradiation.{name}"], s.grid.edges)
+        total = kd + emitted
+        if total.max() > 1 + 1e-6:
+            j = int(np.argmax(total))
+            raise ConfigError(
+                f"materials.{name}.fluorescence.file",
+                f"reflects and emits more photons than it receives at {s.grid.centres[j]:g} nm "
+                f"(diffuse {kd[j]:.4g} + emitted {emitted[j]:.4g} > 1)",
+                scene.config["materials"][name]["fluorescence"]["file"],
+            )
+
+
+# Bytes per texel that loading a scene allocates for its layout (texel_tri,
+# texel_st and their temporaries: int32, 2 x float64, int64 and float64 pairs).
+LAYOUT_BYTES_PER_TEXEL = 64
+
+
+def gib(n: int) -> str:
+    return f"{n / 2**30:.1f} GiB" if n >= 2**30 else f"{n / 2**20:.0f} MiB"
+
+
+def machine_memory_bytes() -> int:
+    """The memory a scene may use: physical memory, or a cgroup's limit, or
+    `$SPECTRALGRAD_MAX_MEMORY` (in GiB), whichever is least."""
+    limit = os.environ.get("SPECTRALGRAD_MAX_MEMORY", "")
+    try:
+        cap = int(float(limit) * 2**30) if limit else 1 << 62
+    except ValueError:
+        raise ConfigError("SPECTRALGRAD_MAX_MEMORY", "expected a number of GiB", limit) from None
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        total = 1 << 62
+    for path in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
+        try:
+            text = pathlib.Path(path).read_text().strip()
+        except OSError:
+            continue
+        if text.isdigit():
+            total = min(total, int(text))
+    return int(min(total, cap))
+
+
+def check_memory(structure: Structure) -> None:
+    """Refuse a render whose estimated peak memory exceeds the machine's."""
+    peak, have = estimated_peak_bytes(structure), machine_memory_bytes()
+    if peak > have:
+        raise ConfigError(
+            "render",
+            f"the estimated peak memory of this scene, {gib(peak)}, is more than this "
+            f"machine's {gib(have)}; lower render.width, render.height, "
+            "render.supersampling, texel_density, wavelengths.bins or a beam's rays",
+        )
+
+
+def estimated_peak_bytes(structure: Structure) -> int:
+    """A rough upper estimate of peak memory of one render (for `info`)."""
+    item = np.dtype(structure.dtype).itemsize
+    n, lights = structure.grid.bins, structure.light_count
+    texels = structure.texel_count
+    pixels = structure.width * structure.height * structure.supersampling**2
+    rays = min(pixels, structure.chunk)
+    lightmap = texels * (3 + lights + 16) * item + min(texels, structure.chunk) * 24 * item
+    camera = pixels * 6 * item + rays * (40 + 8 * lights) * item
+    spectra = (len(structure.material_names) * 3 + lights + 1) * n * item
+    tris = structure.triangle_count * 30 * item
+    o = structure.optics
+    beams = sum(  # each ray-wavelength's state through its bounces, and its splat
+        r * s * len(o.traced_bins(b, n)) * (bounces + 4) * 16 * item
+        for b, (r, s, bounces) in enumerate(zip(o.beam_rays, o.beam_samples, o.beam_bounces))
+    )
+    return int(lightmap + camera + spectra + tris + beams + 64 * 2**20)
