@@ -9,7 +9,7 @@ their own) gets the same checks from `check_params`, with the same one-line
   intensity and beam power >= 0, field of view in (0, 180), scale > 0, ...),
   element by element for vectors;
 - a spectrum's parameters are finite, with positive Gaussian widths and black
-  body temperatures (`spectrum.parse_spectrum`'s rules);
+  body temperatures (the spectrum fields of `schema.py`);
 - reflectances (diffuse, ambient, specular) lie in [0, 1] over the grid, a
   measured fluorescence matrix returns at most the photons that arrive, and a
   glass's index is finite and positive over the grid (the load-time checks).
@@ -31,12 +31,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from spectralgrad.config import schema
-from spectralgrad.spectra.spectrum import _number
 
 __all__ = ["check_params"]
-
-# Spectrum parameters that must be positive (parse_spectrum's rules).
-_POSITIVE = ("width", "temperature")
 
 
 def _field(parts: list[str]) -> tuple[schema.Field | None, list[str]]:
@@ -71,11 +67,11 @@ def _check_leaf(path: str, value: np.ndarray) -> None:
         field = schema.SUBTABLES[field.sub][1].get(rest[0])
     if field is not None and field.kind == "spectrum":
         key = rest[0] if rest else ""
-        positive = key in _POSITIVE
-        if np.isfinite(flat).all() and (not positive or (flat > 0).all()):
+        field = schema.spectrum_field(key)  # the rules of parse_spectrum
+        if _inside(flat, field):
             return
         for i, x in enumerate(flat):  # finds the first bad value and raises
-            _number({key: _plain(x)}, key, where[i].rsplit(".", 1)[0], positive)
+            schema.check_number(_plain(x), f"{where[i].rsplit('.', 1)[0]}.{key}", field)
         return
     if field is None or field.kind not in ("float", "vec3", "scale", "int", "auto_float"):
         field = schema.Field("float")  # no bounds of its own: finite

@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from dataclasses import dataclass
 from typing import Any
 
 from spectralgrad.errors import ConfigError, suggest
+from spectralgrad.optics.dielectric import DEFAULTS as DIELECTRIC_DEFAULTS
 from spectralgrad.optics.dielectric import GLASSES, INDEX_MODELS
 
 __all__ = [
@@ -19,6 +21,9 @@ __all__ = [
     "SECTIONS",
     "NAMED_SECTIONS",
     "SUBTABLES",
+    "SPECTRUM_KINDS",
+    "spectrum_keys",
+    "spectrum_field",
     "check_section",
     "check_subtable",
     "check_number",
@@ -35,8 +40,9 @@ class Field:
     - `kind`: "float", "int", "bool", "str", "vec3", "scale" (a float or a vec3),
       "spectrum", "table" (a table of strings), "choice", "auto_float" (a float
       or the string "auto"), "response" (a camera name or a file table, checked
-      by `observer.load_response`), or "subtable" (a table checked against
-      `SUBTABLES[sub]`).
+      by `observer.load_response`), "subtable" (a table checked against
+      `SUBTABLES[sub]`), or "floats" (a number or a list of them: a Gaussian
+      spectrum's `center`, `width`, `peak`).
     - `low`/`high`: bounds; `open_low`/`open_high` make them strict.
     - `choices`: the allowed strings for "choice".
     """
@@ -52,6 +58,10 @@ class Field:
     choices: tuple[str, ...] = ()
     only_for: tuple[str, ...] = ()  # object/light types this key applies to
     sub: str = ""  # for "subtable": its key in SUBTABLES
+    # How `check_number` words a bad number: "bounds" names the bound ("must be
+    # >= 0"); "sign" (a spectrum's parameters) says "expected a finite number"
+    # and, for a lower bound of 0, "must be positive" or "must not be negative".
+    wording: str = "bounds"
 
     @property
     def required(self) -> bool:
@@ -64,9 +74,15 @@ def _bound(x: float) -> str:
 
 
 def check_number(value: Any, where: str, field: Field, integer: bool = False) -> float | int:
-    """Validate one number against a field's type and bounds."""
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        kind = "an integer" if integer else "a number"
+    """Validate one number against a field's type and bounds.
+
+    The one number check of the config: sections, spectra and the API's values
+    (`config/checks.py`) all go through it. Its messages follow `field.wording`.
+    """
+    sign = field.wording == "sign"
+    number = isinstance(value, numbers.Real) if sign else isinstance(value, int | float)
+    if isinstance(value, bool) or not number or (sign and not math.isfinite(value)):
+        kind = "a finite number" if sign else ("an integer" if integer else "a number")
         raise ConfigError(where, f"expected {kind}", value)
     if integer and not isinstance(value, int):
         raise ConfigError(where, "expected an integer", value)
@@ -75,7 +91,11 @@ def check_number(value: Any, where: str, field: Field, integer: bool = False) ->
     if field.low is not None:
         if value < field.low or (field.open_low and value == field.low):
             op = ">" if field.open_low else ">="
-            raise ConfigError(where, f"must be {op} {_bound(field.low)}", value)
+            if sign and field.low == 0:
+                message = "must be positive" if field.open_low else "must not be negative"
+            else:
+                message = f"must be {op} {_bound(field.low)}"
+            raise ConfigError(where, message, value)
     if field.high is not None:
         if value > field.high or (field.open_high and value == field.high):
             op = "<" if field.open_high else "<="
@@ -326,6 +346,7 @@ LIGHT = {
 
 MATERIAL_TYPES = ("phong", "dielectric")
 _DIELECTRIC = ("dielectric",)
+_D = DIELECTRIC_DEFAULTS  # the index models' defaults, in the docs below
 MATERIAL = {
     "type": Field(
         "choice",
@@ -349,7 +370,7 @@ MATERIAL = {
     "base_index": Field(
         "float",
         None,
-        "linear: n at reference_wavelength (default 1.5168)",
+        f"linear: n at reference_wavelength (default {_D['base_index']:g})",
         "",
         low=0.0,
         open_low=True,
@@ -358,26 +379,32 @@ MATERIAL = {
     "index_coefficient": Field(
         "float",
         None,
-        "linear: fall of n per µm of wavelength (default 0.049)",
+        f"linear: fall of n per µm of wavelength (default {_D['index_coefficient']:g})",
         "1/µm",
         only_for=_DIELECTRIC,
     ),
     "reference_wavelength": Field(
         "float",
         None,
-        "linear: where n = base_index (default 587.56, the d line)",
+        f"linear: where n = base_index (default {_D['reference_wavelength']:g}, the d line)",
         "nm",
         low=0.0,
         open_low=True,
         only_for=_DIELECTRIC,
     ),
-    "cauchy_a": Field("float", None, "cauchy: A (default 1.5046)", "", only_for=_DIELECTRIC),
-    "cauchy_b": Field("float", None, "cauchy: B (default 0.0042)", "µm²", only_for=_DIELECTRIC),
-    "cauchy_c": Field("float", None, "cauchy: C (default 0)", "µm⁴", only_for=_DIELECTRIC),
+    "cauchy_a": Field(
+        "float", None, f"cauchy: A (default {_D['cauchy_a']:g})", "", only_for=_DIELECTRIC
+    ),
+    "cauchy_b": Field(
+        "float", None, f"cauchy: B (default {_D['cauchy_b']:g})", "µm²", only_for=_DIELECTRIC
+    ),
+    "cauchy_c": Field(
+        "float", None, f"cauchy: C (default {_D['cauchy_c']:g})", "µm⁴", only_for=_DIELECTRIC
+    ),
     "glass": Field(
         "choice",
         None,
-        "sellmeier: a named glass (default N-BK7)",
+        f"sellmeier: a named glass (default {_D['glass']})",
         choices=tuple(GLASSES),
         only_for=_DIELECTRIC,
     ),
@@ -433,6 +460,48 @@ FLUORESCENCE = {
         only_for=("file",),
     ),
 }
+
+# The kinds a spectrum takes as a table (`{ type = "gaussian", center = 550, ... }`),
+# each with its keys besides `type` and `scale`, in the order they are checked;
+# `spectra/spectrum.py` parses each kind. Numbers are worded by sign ("expected a
+# finite number", "must be positive"). A bare number is a constant, a bare string
+# an illuminant's name. Not in the reference tables (the README describes them).
+_SIGN = {"wording": "sign"}
+_POSITIVE = {"low": 0.0, "open_low": True, "wording": "sign"}
+SPECTRUM_KINDS: dict[str, dict[str, Field]] = {
+    "constant": {"value": Field("float", _NO_DEFAULT, "the value at every wavelength", **_SIGN)},
+    "gaussian": {
+        "center": Field("floats", _NO_DEFAULT, "centres", "nm", **_SIGN),
+        "width": Field("floats", _NO_DEFAULT, "standard deviations", "nm", **_POSITIVE),
+        "peak": Field("floats", _NO_DEFAULT, "peak values", **_SIGN),
+        "offset": Field("float", None, "added at every wavelength", **_SIGN),
+    },
+    "blackbody": {"temperature": Field("float", _NO_DEFAULT, "temperature", "K", **_POSITIVE)},
+    "illuminant": {"name": Field("str", _NO_DEFAULT, "a colour-science illuminant")},
+    "colorchecker": {
+        "name": Field("str", _NO_DEFAULT, "a patch of the chart"),
+        "chart": Field("str", None, "a colour-science ColorChecker chart"),
+    },
+    "csv": {"file": Field("str", _NO_DEFAULT, "rows wavelength, value; relative to the config")},
+}
+SPECTRUM_SCALE = Field("float", None, "multiplies the spectrum (any kind)", **_SIGN)
+_SPECTRUM_NUMBER = Field("float", _NO_DEFAULT, **_SIGN)
+
+
+def spectrum_keys(kind: str) -> tuple[str, ...]:
+    """Every key a spectrum table of `kind` may have."""
+    return ("type", *SPECTRUM_KINDS[kind], "scale")
+
+
+def spectrum_field(key: str) -> Field:
+    """The field of a spectrum parameter (e.g. `width`); a finite number if none has one."""
+    if key == "scale":
+        return SPECTRUM_SCALE
+    for fields in SPECTRUM_KINDS.values():
+        if key in fields:
+            return fields[key]
+    return _SPECTRUM_NUMBER
+
 
 OBJECT_TYPES = ("room", "cube", "tetrahedron", "prism", "quad", "mesh")
 OBJECT = {

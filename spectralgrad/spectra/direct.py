@@ -58,12 +58,7 @@ from spectralgrad.spectra.spectrum import (
     named_illuminant,
     read_spectrum_csv,
 )
-
-with warnings.catch_warnings():
-    # colour-science warns at import time about optional dependencies (matplotlib)
-    # that spectralgrad does not use.
-    warnings.filterwarnings("ignore", module=r"colour(\.|$)")
-    import colour
+from spectralgrad.spectra.tables import colour
 
 __all__ = [
     "DIRECT_LIGHT",

@@ -48,7 +48,6 @@ fluoresce.
 from __future__ import annotations
 
 import math
-import pathlib
 from collections.abc import Mapping
 from typing import Any, NamedTuple
 
@@ -56,6 +55,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from spectralgrad.config import schema
 from spectralgrad.errors import ConfigError
 from spectralgrad.spectra.spectrum import (
     WavelengthGrid,
@@ -65,6 +65,7 @@ from spectralgrad.spectra.spectrum import (
     gaussian_bins,
     parse_spectrum,
 )
+from spectralgrad.spectra.tables import data_lines, read_text
 
 __all__ = [
     "GAUSSIAN_KEYS",
@@ -84,14 +85,8 @@ __all__ = [
     "choose_grid",
 ]
 
-GAUSSIAN_KEYS = (
-    "excitation_center",
-    "excitation_width",
-    "absorption",
-    "emission_center",
-    "emission_width",
-    "yield",
-)
+# The Gaussian form's parameters: the keys of [materials.NAME.fluorescence] in the schema.
+GAUSSIAN_KEYS = tuple(k for k, f in schema.FLUORESCENCE.items() if "gaussian" in f.only_for)
 VISIBLE_START = 360.0  # nm: where the CIE 1931 tables begin
 UV_START = 300.0  # nm: how far an automatic grid reaches into the ultraviolet
 _UV_FRACTION = 1e-3  # a source "emits in the UV" above this fraction of its visible power
@@ -265,17 +260,8 @@ def read_matrix_csv(path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     `(excitation (n,), emission (m,), values (n, m))`, float64.
     """
     where = str(path)
-    try:
-        text = pathlib.Path(path).read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise ConfigError(where, "matrix file not found") from None
-    except (OSError, UnicodeDecodeError) as error:
-        raise ConfigError(where, f"cannot read matrix file: {error}") from None
-    rows = []
-    for number, line in enumerate(text.splitlines(), start=1):
-        line = line.strip()
-        if line and not line.startswith("#"):
-            rows.append((number, [cell.strip() for cell in line.split(",")]))
+    text = read_text(path, where, "matrix file not found", "cannot read matrix file")
+    rows = [(number, cells) for number, _, cells in data_lines(text)]
     if len(rows) < 3:
         raise ConfigError(where, "a matrix needs a header row and at least two rows", len(rows))
 

@@ -9,19 +9,13 @@ from __future__ import annotations
 
 import functools
 import pathlib
-import warnings
 
 import jax.numpy as jnp
 import numpy as np
 
 from spectralgrad.errors import ConfigError
 from spectralgrad.spectra.spectrum import WavelengthGrid, bin_tabulated
-
-with warnings.catch_warnings():
-    # colour-science warns at import time about optional dependencies (matplotlib)
-    # that spectralgrad does not use.
-    warnings.filterwarnings("ignore", module=r"colour(\.|$)")
-    import colour
+from spectralgrad.spectra.tables import colour, data_lines, read_text
 
 __all__ = [
     "CMFS_NAME",
@@ -284,22 +278,13 @@ def read_response_csv(path, where: str) -> tuple[np.ndarray, np.ndarray]:
     **Returns:** `(wavelengths (n,), values (n, 3))`, float64.
     """
     name = str(path)
-    try:
-        text = pathlib.Path(path).read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise ConfigError(where, "no such sensitivity file", name) from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ConfigError(where, f"cannot read {name}: {e}") from None
+    text = read_text(path, where, "no such sensitivity file", f"cannot read {name}", name)
     rows = []
-    for number, line in enumerate(text.splitlines(), start=1):
-        line = line.strip()
-        if not line or line.startswith("#"):
-            continue
-        cells = [c.strip() for c in line.split(",")]
+    for k, (number, line, cells) in enumerate(data_lines(text)):
         try:
             values = [float(c) for c in cells]
         except ValueError:
-            if not rows and number == _first_line(text):
+            if k == 0:
                 continue  # a header
             raise ConfigError(where, f"{name}:{number}: expected numbers", line) from None
         if len(values) != 4:
@@ -322,14 +307,6 @@ def read_response_csv(path, where: str) -> tuple[np.ndarray, np.ndarray]:
     if np.any(values < 0):
         raise ConfigError(where, f"{name}: sensitivities must not be negative", float(values.min()))
     return wl, values
-
-
-def _first_line(text: str) -> int:
-    for number, line in enumerate(text.splitlines(), start=1):
-        line = line.strip()
-        if line and not line.startswith("#"):
-            return number
-    return 0
 
 
 def load_response(value, base_dir=None, where: str = "camera.response") -> Response:

@@ -14,7 +14,6 @@ from __future__ import annotations
 import math
 import numbers
 import pathlib
-import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -23,13 +22,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.special import erf, erfc
 
+from spectralgrad.config import schema
 from spectralgrad.errors import ConfigError, suggest
-
-with warnings.catch_warnings():
-    # colour-science warns at import time about optional dependencies (matplotlib)
-    # that spectralgrad does not use.
-    warnings.filterwarnings("ignore", module=r"colour(\.|$)")
-    import colour
+from spectralgrad.spectra.tables import colour, data_lines, read_text
 
 __all__ = [
     "WavelengthGrid",
@@ -331,19 +326,10 @@ def read_spectrum_csv(path: str | pathlib.Path) -> tuple[np.ndarray, np.ndarray]
     `(wavelengths, values)`, float64 arrays.
     """
     where = str(path)
-    try:
-        text = pathlib.Path(path).read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise ConfigError(where, "spectrum file not found") from None
-    except (OSError, UnicodeDecodeError) as error:
-        raise ConfigError(where, f"cannot read spectrum file: {error}") from None
+    text = read_text(path, where, "spectrum file not found", "cannot read spectrum file")
     rows: list[tuple[float, float]] = []
     first = True
-    for number, line in enumerate(text.splitlines(), start=1):
-        line = line.strip()
-        if not line or line.startswith("#"):
-            continue
-        fields = [field.strip() for field in line.split(",")]
+    for number, line, fields in data_lines(text):
         try:
             if len(fields) != 2:
                 raise ValueError
@@ -399,30 +385,9 @@ class SpectrumSpec:
     label: str
 
 
-_KEYS = {
-    "constant": {"type", "value", "scale"},
-    "gaussian": {"type", "center", "width", "peak", "offset", "scale"},
-    "blackbody": {"type", "temperature", "scale"},
-    "illuminant": {"type", "name", "scale"},
-    "colorchecker": {"type", "name", "chart", "scale"},
-    "csv": {"type", "file", "scale"},
-}
-_REQUIRED = {
-    "constant": ("value",),
-    "gaussian": ("center", "width", "peak"),
-    "blackbody": ("temperature",),
-    "illuminant": ("name",),
-    "colorchecker": ("name",),
-    "csv": ("file",),
-}
-
-
-def _number(table: Mapping, key: str, where: str, positive: bool = False) -> np.ndarray:
-    value = table[key]
-    if not _is_number(value) or not math.isfinite(value):
-        raise ConfigError(f"{where}.{key}", "expected a finite number", value)
-    if positive and value <= 0:
-        raise ConfigError(f"{where}.{key}", "must be positive", value)
+def _number(table: Mapping, key: str, where: str) -> np.ndarray:
+    """A spectrum table's number, checked by its schema field (`schema.spectrum_field`)."""
+    value = schema.check_number(table[key], f"{where}.{key}", schema.spectrum_field(key))
     return np.asarray(float(value), dtype=np.float64)
 
 
@@ -434,6 +399,71 @@ def _numbers(table: Mapping, key: str, where: str) -> np.ndarray:
             f"{where}.{key}", "expected a finite number or a non-empty list of them", value
         )
     return np.asarray(items, dtype=np.float64)
+
+
+Parsed = tuple[SpectrumSpec, dict[str, np.ndarray]]
+
+
+def _parse_constant(value: Mapping, where: str, base_dir, grid) -> Parsed:
+    return SpectrumSpec("constant", "constant"), {"value": _number(value, "value", where)}
+
+
+def _parse_gaussian(value: Mapping, where: str, base_dir, grid) -> Parsed:
+    arrays = {key: _numbers(value, key, where) for key in ("center", "width", "peak")}
+    count = max(a.size for a in arrays.values())
+    for key, array in arrays.items():
+        if array.size not in (1, count):
+            raise ConfigError(
+                f"{where}.{key}", f"expected {count} values like the longest list", array.size
+            )
+        arrays[key] = np.broadcast_to(array, (count,)).copy()
+    if np.any(arrays["width"] <= 0):
+        raise ConfigError(f"{where}.width", "widths must be positive", value["width"])
+    if "offset" in value:
+        arrays["offset"] = _number(value, "offset", where)
+    return SpectrumSpec("gaussian", f"gaussian({count})"), arrays
+
+
+def _parse_blackbody(value: Mapping, where: str, base_dir, grid) -> Parsed:
+    return SpectrumSpec("blackbody", "blackbody"), {
+        "temperature": _number(value, "temperature", where)
+    }
+
+
+def _tabulated(label: str, wl, values, grid: WavelengthGrid) -> Parsed:
+    return SpectrumSpec("tabulated", label), {"values": bin_tabulated(wl, values, grid)}
+
+
+def _parse_illuminant(value: Mapping, where: str, base_dir, grid) -> Parsed:
+    name = _lookup(value["name"], illuminant_names(), f"{where}.name", "illuminant")
+    return _tabulated(name, *named_illuminant(name, where=f"{where}.name"), grid)
+
+
+def _parse_colorchecker(value: Mapping, where: str, base_dir, grid) -> Parsed:
+    chart = value.get("chart", DEFAULT_CHART)
+    wl, values = colorchecker_reflectance(value["name"], chart, where=where)
+    return _tabulated(f"colorchecker:{value['name']}", wl, values, grid)
+
+
+def _parse_csv(value: Mapping, where: str, base_dir, grid) -> Parsed:
+    file = value["file"]
+    if not isinstance(file, str) or not file:
+        raise ConfigError(f"{where}.file", "expected a file path", file)
+    wl, values = read_spectrum_csv(pathlib.Path(base_dir) / file)
+    return _tabulated(f"csv:{file}", wl, values, grid)
+
+
+# A parser per spectrum kind of the schema (`schema.SPECTRUM_KINDS`): the table's
+# keys are checked before it runs; `scale` is added after.
+_PARSERS = {
+    "constant": _parse_constant,
+    "gaussian": _parse_gaussian,
+    "blackbody": _parse_blackbody,
+    "illuminant": _parse_illuminant,
+    "colorchecker": _parse_colorchecker,
+    "csv": _parse_csv,
+}
+assert tuple(_PARSERS) == tuple(schema.SPECTRUM_KINDS)
 
 
 def parse_spectrum(
@@ -465,77 +495,43 @@ def parse_spectrum(
     `ConfigError` naming the offending key for any malformed value.
     """
     if _is_number(value):
-        if not math.isfinite(value):
-            raise ConfigError(where, "expected a finite number", value)
+        value = schema.check_number(value, where, schema.spectrum_field(""))
         return SpectrumSpec("constant", "constant"), {"value": np.asarray(float(value))}
     if isinstance(value, str):
         name = _lookup(value, illuminant_names(), where, "illuminant")
-        wl, values = named_illuminant(name, where=where)
-        return SpectrumSpec("tabulated", name), {"values": bin_tabulated(wl, values, grid)}
+        return _tabulated(name, *named_illuminant(name, where=where), grid)
+    kind = _kind(value, where)
+    spec, params = _PARSERS[kind](value, where, base_dir, grid)
+    if "scale" in value:
+        params["scale"] = _number(value, "scale", where)
+    return spec, params
+
+
+def _kind(value: Any, where: str) -> str:
+    """A spectrum table's `type`, its keys checked against the schema's for that kind."""
+    kinds = schema.SPECTRUM_KINDS
     if not isinstance(value, Mapping):
         raise ConfigError(
             where, "expected a number, an illuminant name or a table with a 'type'", value
         )
     if "type" not in value:
-        raise ConfigError(where, f"missing 'type' (one of {', '.join(_KEYS)})")
+        raise ConfigError(where, f"missing 'type' (one of {', '.join(kinds)})")
     kind = value["type"]
-    if not isinstance(kind, str) or kind not in _KEYS:
-        hint = suggest(kind, _KEYS) if isinstance(kind, str) else ""
+    if not isinstance(kind, str) or kind not in kinds:
+        hint = suggest(kind, kinds) if isinstance(kind, str) else ""
         raise ConfigError(
-            f"{where}.type", f"unknown spectrum type (one of {', '.join(_KEYS)}){hint}", kind
+            f"{where}.type", f"unknown spectrum type (one of {', '.join(kinds)}){hint}", kind
         )
+    keys = schema.spectrum_keys(kind)
     for key in value:
-        if key not in _KEYS[kind]:
+        if key not in keys:
             raise ConfigError(
-                f"{where}.{key}",
-                f"unknown key for a {kind} spectrum{suggest(str(key), _KEYS[kind])}",
+                f"{where}.{key}", f"unknown key for a {kind} spectrum{suggest(str(key), keys)}"
             )
-    for key in _REQUIRED[kind]:
-        if key not in value:
+    for key, field in kinds[kind].items():
+        if field.required and key not in value:
             raise ConfigError(f"{where}.{key}", f"missing for a {kind} spectrum")
-
-    params: dict[str, np.ndarray] = {}
-    if kind == "constant":
-        spec = SpectrumSpec("constant", "constant")
-        params["value"] = _number(value, "value", where)
-    elif kind == "gaussian":
-        arrays = {key: _numbers(value, key, where) for key in ("center", "width", "peak")}
-        count = max(a.size for a in arrays.values())
-        for key, array in arrays.items():
-            if array.size not in (1, count):
-                raise ConfigError(
-                    f"{where}.{key}", f"expected {count} values like the longest list", array.size
-                )
-            arrays[key] = np.broadcast_to(array, (count,)).copy()
-        if np.any(arrays["width"] <= 0):
-            raise ConfigError(f"{where}.width", "widths must be positive", value["width"])
-        spec = SpectrumSpec("gaussian", f"gaussian({count})")
-        params.update(arrays)
-        if "offset" in value:
-            params["offset"] = _number(value, "offset", where)
-    elif kind == "blackbody":
-        spec = SpectrumSpec("blackbody", "blackbody")
-        params["temperature"] = _number(value, "temperature", where, positive=True)
-    else:
-        if kind == "illuminant":
-            name = _lookup(value["name"], illuminant_names(), f"{where}.name", "illuminant")
-            wl, values = named_illuminant(name, where=f"{where}.name")
-            label = name
-        elif kind == "colorchecker":
-            chart = value.get("chart", DEFAULT_CHART)
-            wl, values = colorchecker_reflectance(value["name"], chart, where=where)
-            label = f"colorchecker:{value['name']}"
-        else:
-            file = value["file"]
-            if not isinstance(file, str) or not file:
-                raise ConfigError(f"{where}.file", "expected a file path", file)
-            wl, values = read_spectrum_csv(pathlib.Path(base_dir) / file)
-            label = f"csv:{file}"
-        spec = SpectrumSpec("tabulated", label)
-        params["values"] = bin_tabulated(wl, values, grid)
-    if "scale" in value:
-        params["scale"] = _number(value, "scale", where)
-    return spec, params
+    return kind
 
 
 def evaluate_spectrum(spec: SpectrumSpec, params: Mapping[str, Any], edges) -> jnp.ndarray:
