@@ -131,41 +131,6 @@ class OpticsStructure:
         """The bins beam `b` is traced in, on a grid of `bins` bins."""
         return self.beam_bins[b] if self.beam_bins else tuple(range(bins))
 
-    def bin_lines(self, bins: int) -> list[str]:
-        """Per beam, how many bins it is traced in and why (for `spectralgrad info`)."""
-        out = []
-        for b, name in enumerate(self.beam_names):
-            traced = len(self.traced_bins(b, bins))
-            dark = self.beam_dark[b] if self.beam_dark else 0
-            line = f"beam {name}: {traced} of {bins} bins"
-            if traced < bins:
-                line += f" ({bins - traced} dark, dropped)"
-            elif dark:
-                line += f" ({dark} dark, traced anyway)"
-            out.append(line)
-        return out
-
-    def pass_line(self, bins: int) -> tuple[str, bool, str]:
-        """The beam pass's line for `Structure.passes`."""
-        if not self.beam_pass:
-            why = {
-                (False, False): "no dielectric material and no beam source",
-                (True, False): "no beam source",
-                (False, True): "no dielectric material",
-            }[(self.any_dielectric, bool(self.beam_names))]
-            return ("beam pass (dispersion)", False, why)
-        rays = sum(
-            r * s * len(self.traced_bins(b, bins))
-            for b, (r, s) in enumerate(zip(self.beam_rays, self.beam_samples))
-        )
-        return (
-            "beam pass (dispersion)",
-            True,
-            f"{len(self.beam_names)} beam{'' if len(self.beam_names) == 1 else 's'}, "
-            f"{rays} ray-wavelengths, "
-            f"up to {max(self.beam_bounces)} dielectric surfaces",
-        )
-
 
 def beam_params(beam: dict) -> dict[str, np.ndarray]:
     """A validated `[beams.NAME]` table's parameters (all but the spectrum)."""
