@@ -22,6 +22,7 @@ __all__ = [
     "NAMED_SECTIONS",
     "SUBTABLES",
     "SPECTRUM_KINDS",
+    "WAVELENGTH_RANGE",
     "spectrum_keys",
     "spectrum_field",
     "check_section",
@@ -183,6 +184,10 @@ def check_section(
     return out
 
 
+# The wavelengths a scene may span, in nm (grids, band centres, measured data).
+WAVELENGTH_RANGE = (200.0, 2000.0)
+_NM = {"low": WAVELENGTH_RANGE[0], "high": WAVELENGTH_RANGE[1]}
+
 WAVELENGTHS = {
     "start": Field(
         "auto_float",
@@ -190,10 +195,9 @@ WAVELENGTHS = {
         'lower edge of the first bin; "auto": 360, or 300 (bins of the same width added) '
         "when a material fluoresces and a source emits below 360 nm",
         "nm",
-        low=200.0,
-        high=2000.0,
+        **_NM,
     ),
-    "end": Field("float", 780.0, "upper edge of the last bin", "nm", low=200.0, high=2000.0),
+    "end": Field("float", 780.0, "upper edge of the last bin", "nm", **_NM),
     "bins": Field(
         "int",
         42,
@@ -426,7 +430,7 @@ MATERIAL = {
     ),
 }
 
-_CENTRE = {"unit": "nm", "low": 200.0, "high": 2000.0}
+_CENTRE = {"unit": "nm", **_NM}
 _WIDTH = {"unit": "nm", "low": 0.0, "high": 1000.0, "open_low": True}
 _FRACTION = {"low": 0.0, "high": 1.0}
 FLUORESCENCE = {

@@ -1,3 +1,5 @@
-"""Spectra: the wavelength grid and binning, named data, observers and camera responses,
-fluorescence, folding materials to bins.
+"""Spectra: the wavelength grid, binning and parsing (`spectrum`), measured data
+files and colour-science (`tables`), observers and camera responses
+(`observer`), fluorescence, folding materials to bins (`materials`) and the
+exact fold of direct light (`direct`).
 """

@@ -13,6 +13,7 @@ import pathlib
 import jax.numpy as jnp
 import numpy as np
 
+from spectralgrad.config import schema
 from spectralgrad.errors import ConfigError
 from spectralgrad.spectra.spectrum import WavelengthGrid, bin_tabulated
 from spectralgrad.spectra.tables import colour, data_lines, read_text
@@ -302,8 +303,11 @@ def read_response_csv(path, where: str) -> tuple[np.ndarray, np.ndarray]:
     wl, values = data[:, 0], data[:, 1:]
     if np.any(np.diff(wl) <= 0):
         raise ConfigError(where, f"{name}: wavelengths must strictly increase")
-    if wl[0] < 200 or wl[-1] > 2000:
-        raise ConfigError(where, f"{name}: wavelengths must lie in 200-2000 nm", [wl[0], wl[-1]])
+    low, high = schema.WAVELENGTH_RANGE
+    if wl[0] < low or wl[-1] > high:
+        raise ConfigError(
+            where, f"{name}: wavelengths must lie in {low:g}-{high:g} nm", [wl[0], wl[-1]]
+        )
     if np.any(values < 0):
         raise ConfigError(where, f"{name}: sensitivities must not be negative", float(values.min()))
     return wl, values

@@ -84,9 +84,12 @@ class WavelengthGrid:
             raise ConfigError(
                 "wavelengths", "end must be greater than start", (self.start, self.end)
             )
-        if self.start < 200.0 or self.end > 2000.0:
+        low, high = schema.WAVELENGTH_RANGE
+        if self.start < low or self.end > high:
             raise ConfigError(
-                "wavelengths", "the grid must lie within 200-2000 nm", (self.start, self.end)
+                "wavelengths",
+                f"the grid must lie within {low:g}-{high:g} nm",
+                (self.start, self.end),
             )
 
     @property
