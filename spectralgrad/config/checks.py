@@ -49,16 +49,6 @@ def _plain(x) -> float:
     return float(str(x))  # as written: a float32 0.1 reads 0.1
 
 
-def _inside(flat: np.ndarray, field: schema.Field) -> bool:
-    """Whether every value passes `schema.check_number` (a vectorised first look)."""
-    ok = np.isfinite(flat)
-    if field.low is not None:
-        ok &= (flat > field.low) if field.open_low else (flat >= field.low)
-    if field.high is not None:
-        ok &= (flat < field.high) if field.open_high else (flat <= field.high)
-    return bool(ok.all())
-
-
 def _check_leaf(path: str, value: np.ndarray) -> None:
     field, rest = _field(path.split("."))
     flat = value.reshape(-1)
@@ -68,14 +58,14 @@ def _check_leaf(path: str, value: np.ndarray) -> None:
     if field is not None and field.kind == "spectrum":
         key = rest[0] if rest else ""
         field = schema.spectrum_field(key)  # the rules of parse_spectrum
-        if _inside(flat, field):
+        if schema.all_pass(flat, field):
             return
         for i, x in enumerate(flat):  # finds the first bad value and raises
             schema.check_number(_plain(x), f"{where[i].rsplit('.', 1)[0]}.{key}", field)
         return
     if field is None or field.kind not in ("float", "vec3", "scale", "int", "auto_float"):
         field = schema.Field("float")  # no bounds of its own: finite
-    if _inside(flat, field):
+    if schema.all_pass(flat, field):
         return
     for i, x in enumerate(flat):  # finds the first bad value and raises
         schema.check_number(_plain(x), where[i], field)

@@ -12,6 +12,8 @@ import numbers
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from spectralgrad.errors import ConfigError, suggest
 from spectralgrad.optics.dielectric import DEFAULTS as DIELECTRIC_DEFAULTS
 from spectralgrad.optics.dielectric import GLASSES, INDEX_MODELS
@@ -28,6 +30,7 @@ __all__ = [
     "check_section",
     "check_subtable",
     "check_number",
+    "all_pass",
     "reference",
 ]
 
@@ -102,6 +105,17 @@ def check_number(value: Any, where: str, field: Field, integer: bool = False) ->
             op = "<" if field.open_high else "<="
             raise ConfigError(where, f"must be {op} {_bound(field.high)}", value)
     return value
+
+
+def all_pass(values: np.ndarray, field: Field) -> bool:
+    """Whether every one of an array's numbers passes `check_number` (a vectorised
+    first look: `config.checks` calls `check_number` itself only to word a failure)."""
+    ok = np.isfinite(values)
+    if field.low is not None:
+        ok &= (values > field.low) if field.open_low else (values >= field.low)
+    if field.high is not None:
+        ok &= (values < field.high) if field.open_high else (values <= field.high)
+    return bool(ok.all())
 
 
 def _check_value(value: Any, where: str, field: Field) -> Any:

@@ -69,7 +69,7 @@ def load_config(source) -> tuple[dict, pathlib.Path]:
     return config, path.resolve().parent
 
 
-# Keys that only a fit config has (fitting.load_fit_config reads them).
+# Keys that only a fit config has (`fit.solve.load_fit_config` reads them).
 FIT_CONFIG_KEYS = ("scene", "targets", "free", "solver", "stages", "noise")
 
 
