@@ -43,11 +43,11 @@ import time
 
 import numpy as np
 
+from spectralgrad.config.paths import parse_assignment
 from spectralgrad.errors import ConfigError
 from spectralgrad.fit import spec as fitting
 from spectralgrad.fit.config import load_fit_config
 from spectralgrad.fit.layout import resolve_free, set_free
-from spectralgrad.scene.load import parse_assignment
 
 
 def parse_stages(text: str) -> list[fitting.Stage]:

@@ -27,10 +27,10 @@ from PIL import Image
 
 import spectralgrad as sg
 from experiments import plotting
+from spectralgrad.config.paths import parse_assignment
 from spectralgrad.geometry.world import build_world
 from spectralgrad.io.beam_paths import trace_paths
 from spectralgrad.passes import beams
-from spectralgrad.scene.load import parse_assignment
 from spectralgrad.spectra import observer
 from spectralgrad.spectra.materials import evaluate_spectra, fold
 

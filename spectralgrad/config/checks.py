@@ -9,7 +9,7 @@ their own) gets the same checks from `check_params`, with the same one-line
   intensity and beam power >= 0, field of view in (0, 180), scale > 0, ...),
   element by element for vectors;
 - a spectrum's parameters are finite, with positive Gaussian widths and black
-  body temperatures (`spectrum.parse_spectrum`'s rules);
+  body temperatures (the spectrum fields of `schema.py`);
 - reflectances (diffuse, ambient, specular) lie in [0, 1] over the grid, a
   measured fluorescence matrix returns at most the photons that arrive, and a
   glass's index is finite and positive over the grid (the load-time checks).
@@ -31,12 +31,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from spectralgrad.config import schema
-from spectralgrad.spectra.spectrum import _number
 
 __all__ = ["check_params"]
-
-# Spectrum parameters that must be positive (parse_spectrum's rules).
-_POSITIVE = ("width", "temperature")
 
 
 def _field(parts: list[str]) -> tuple[schema.Field | None, list[str]]:
@@ -53,16 +49,6 @@ def _plain(x) -> float:
     return float(str(x))  # as written: a float32 0.1 reads 0.1
 
 
-def _inside(flat: np.ndarray, field: schema.Field) -> bool:
-    """Whether every value passes `schema.check_number` (a vectorised first look)."""
-    ok = np.isfinite(flat)
-    if field.low is not None:
-        ok &= (flat > field.low) if field.open_low else (flat >= field.low)
-    if field.high is not None:
-        ok &= (flat < field.high) if field.open_high else (flat <= field.high)
-    return bool(ok.all())
-
-
 def _check_leaf(path: str, value: np.ndarray) -> None:
     field, rest = _field(path.split("."))
     flat = value.reshape(-1)
@@ -71,15 +57,15 @@ def _check_leaf(path: str, value: np.ndarray) -> None:
         field = schema.SUBTABLES[field.sub][1].get(rest[0])
     if field is not None and field.kind == "spectrum":
         key = rest[0] if rest else ""
-        positive = key in _POSITIVE
-        if np.isfinite(flat).all() and (not positive or (flat > 0).all()):
+        field = schema.spectrum_field(key)  # the rules of parse_spectrum
+        if schema.all_pass(flat, field):
             return
         for i, x in enumerate(flat):  # finds the first bad value and raises
-            _number({key: _plain(x)}, key, where[i].rsplit(".", 1)[0], positive)
+            schema.check_number(_plain(x), f"{where[i].rsplit('.', 1)[0]}.{key}", field)
         return
     if field is None or field.kind not in ("float", "vec3", "scale", "int", "auto_float"):
         field = schema.Field("float")  # no bounds of its own: finite
-    if _inside(flat, field):
+    if schema.all_pass(flat, field):
         return
     for i, x in enumerate(flat):  # finds the first bad value and raises
         schema.check_number(_plain(x), where[i], field)
@@ -98,7 +84,7 @@ def _leaves(tree, prefix=""):
 def _reflectance_range(structure, params, edges):
     """The least and greatest reflectance of any material over the grid (compiled
     once per structure: evaluating the spectra op by op took ~15 ms on the room)."""
-    from spectralgrad.scene.load import get_by_path
+    from spectralgrad.config.paths import get_by_path
     from spectralgrad.spectra.spectrum import evaluate_spectrum
 
     values = [
@@ -128,15 +114,15 @@ def check_params(scene, params) -> None:
     `ConfigError` naming the first offending dotted path and its value.
     """
     from spectralgrad.optics import dielectric
-    from spectralgrad.scene.load import _check_measured_fluorescence, _check_reflectances
+    from spectralgrad.scene.checks import check_measured_fluorescence, check_reflectances
 
     for path, leaf in _leaves(params):
         _check_leaf(path, np.asarray(leaf))
     with_values = scene.with_params(params)
     lo, hi = _reflectance_range(scene.structure, params, scene.data["edges"])
     if float(lo) < 0 or float(hi) > 1:  # the load-time check decides, and says where
-        _check_reflectances(with_values)
-    _check_measured_fluorescence(with_values)
+        check_reflectances(with_values)
+    check_measured_fluorescence(with_values)
     s = scene.structure
     for name, model in zip(s.material_names, s.optics.index_models):
         if model is not None:

@@ -16,10 +16,11 @@ from typing import Any
 
 import numpy as np
 
+from spectralgrad.config.paths import get_by_path, replace
 from spectralgrad.errors import ConfigError
 from spectralgrad.fit import bijections
 from spectralgrad.fit.spec import Free
-from spectralgrad.scene.load import Scene, get_by_path, replace
+from spectralgrad.scene.structure import Scene
 
 __all__ = ["Slot", "Layout", "resolve_free", "set_free", "lit_beams", "fmt"]
 

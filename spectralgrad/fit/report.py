@@ -19,7 +19,7 @@ from spectralgrad.fit.layout import Layout, set_free
 from spectralgrad.fit.result import FitResult
 from spectralgrad.io import images as io
 from spectralgrad.passes.compose import render_uncached
-from spectralgrad.scene.load import Scene
+from spectralgrad.scene.structure import Scene
 from spectralgrad.spectra import observer
 
 __all__ = ["write_report", "write_json", "report_figure", "draw_report", "report_images"]

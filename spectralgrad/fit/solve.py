@@ -43,7 +43,7 @@ from spectralgrad.fit.result import FitResult
 from spectralgrad.fit.spec import SOLVERS, Free, Noise, Stage, Target, check_stage
 from spectralgrad.fit.targets import target_images
 from spectralgrad.fit.uncertainty import standard_errors
-from spectralgrad.scene.load import Scene
+from spectralgrad.scene.structure import Scene
 
 __all__ = ["fit", "run_stage"]
 

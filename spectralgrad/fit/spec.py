@@ -9,7 +9,7 @@ import pathlib
 from typing import TYPE_CHECKING, Any
 
 from spectralgrad.errors import ConfigError, suggest
-from spectralgrad.scene.load import Scene
+from spectralgrad.scene.structure import Scene
 
 if TYPE_CHECKING:
     from spectralgrad.fit.result import FitResult

@@ -14,7 +14,7 @@ from spectralgrad.fit.layout import Layout, set_free
 from spectralgrad.fit.spec import Noise, Target
 from spectralgrad.io import images as io
 from spectralgrad.passes.compose import render_uncached
-from spectralgrad.scene.load import Scene
+from spectralgrad.scene.structure import Scene
 from spectralgrad.spectra import observer
 
 __all__ = [
