@@ -82,16 +82,14 @@ def main(argv=None):
             for mode in ("none", "clusters"):
                 scene = sg.load_scene(scene_config(mesh, mode, args.width, args.height))
                 st, data, params = scene.structure, scene.data, scene.params
-                lm = renderer._lightmap_jit(st, data, params)
+                lm = renderer.lightmap_jit(st, data, params)
                 result[mode] = (
+                    timed(functools.partial(renderer.lightmap_jit, st, data, params), args.repeats),
                     timed(
-                        functools.partial(renderer._lightmap_jit, st, data, params), args.repeats
-                    ),
-                    timed(
-                        functools.partial(renderer._camera_jit, st, data, params, lm), args.repeats
+                        functools.partial(renderer.camera_jit, st, data, params, lm), args.repeats
                     ),
                 )
-                images[mode] = np.asarray(renderer._camera_jit(st, data, params, lm))
+                images[mode] = np.asarray(renderer.camera_jit(st, data, params, lm))
             diff = float(np.abs(images["none"] - images["clusters"]).max())
             rows.append((scene.structure.triangle_count, result["none"], result["clusters"], diff))
 

@@ -4,7 +4,7 @@
 
 For each scene and each `render.direct_light` mode, times (warm, median of
 `--repeats`) the jit-compiled evaluation of every spectrum plus the fold into
-`Folded` (what `renderer._prepare` does besides building the world), and the
+`Folded` (what `renderer.prepare` does besides building the world), and the
 gradient of a scalar of the folded colours with respect to every parameter.
 Prints one table row per scene and mode.
 """

@@ -74,9 +74,9 @@ def main(argv=None):
 
     # Compile time alone (ahead of time), then the first call of the cached path.
     t0 = time.perf_counter()
-    renderer._lightmap_jit.lower(st, data, params).compile()
+    renderer.lightmap_jit.lower(st, data, params).compile()
     lm_shape = jax.eval_shape(functools.partial(renderer.lightmap_pass, st), data, params)
-    renderer._camera_jit.lower(st, data, params, lm_shape).compile()
+    renderer.camera_jit.lower(st, data, params, lm_shape).compile()
     t_compile = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -91,9 +91,9 @@ def main(argv=None):
             out.append(time.perf_counter() - t)
         return statistics.median(out)
 
-    t_lightmap = timed(lambda: renderer._lightmap_jit(st, data, params))
-    lightmap = renderer._lightmap_jit(st, data, params)
-    t_camera = timed(lambda: renderer._camera_jit(st, data, params, lightmap))
+    t_lightmap = timed(lambda: renderer.lightmap_jit(st, data, params))
+    lightmap = renderer.lightmap_jit(st, data, params)
+    t_camera = timed(lambda: renderer.camera_jit(st, data, params, lightmap))
     t_full = t_lightmap + t_camera
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB -> MiB
 
@@ -146,7 +146,7 @@ def breakdown(st, data, params, lightmap, timed) -> dict:
         def one(args):
             o, d, x, y = args
             plane = (cam["position"], basis, x, y)
-            return camera._first_hit(st, data, world, o, d, plane).t
+            return camera.first_hit(st, data, world, o, d, plane).t
 
         return jnp.sum(raycast.chunked_map(one, (o, d, x, y), st.chunk))
 
@@ -224,7 +224,7 @@ def grad_case(args) -> None:
             rng.uniform(0.5, 1.5, (st.height, st.width, 3)), params["camera"]["fov"].dtype
         )
         if args.grad_case == "camera":
-            fixed = renderer._lightmap_jit(st, data, params)
+            fixed = renderer.lightmap_jit(st, data, params)
 
             def forward(p):
                 return renderer.camera_only(st, data, p, fixed)

@@ -68,7 +68,7 @@ def folded_ambient(scene) -> np.ndarray:
     """The (M, 3) XYZ of each material under the ambient light, as the renderer folds it."""
     from spectralgrad.passes import compose as renderer
 
-    _, folded = renderer._prepare(scene.structure, scene.data, scene.params)
+    _, folded = renderer.prepare(scene.structure, scene.data, scene.params)
     return np.asarray(folded.ambient, np.float64)
 
 

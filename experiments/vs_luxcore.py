@@ -384,8 +384,8 @@ class SpectralgradRenderer:
 
     def run(self):
         s = self.scene
-        lightmap = renderer._lightmap_jit(s.structure, s.data, s.params)
-        out = renderer._camera_jit(s.structure, s.data, s.params, lightmap)
+        lightmap = renderer.lightmap_jit(s.structure, s.data, s.params)
+        out = renderer.camera_jit(s.structure, s.data, s.params, lightmap)
         return np.asarray(jax.block_until_ready(out), np.float64)
 
 

@@ -460,8 +460,8 @@ class SpectralgradRenderer:
 
     @staticmethod
     def _render(st, data, params):
-        lightmap = renderer._lightmap_jit(st, data, params)
-        return renderer._camera_jit(st, data, params, lightmap)
+        lightmap = renderer.lightmap_jit(st, data, params)
+        return renderer.camera_jit(st, data, params, lightmap)
 
     def run(self):
         s = self.scene
@@ -472,11 +472,11 @@ class SpectralgradRenderer:
 
     def camera_only_s(self, repeats=3) -> float:
         s = self.scene
-        lm = renderer._lightmap_jit(s.structure, s.data, s.params)
+        lm = renderer.lightmap_jit(s.structure, s.data, s.params)
         times = []
         for _ in range(repeats):
             t = time.perf_counter()
-            jax.block_until_ready(renderer._camera_jit(s.structure, s.data, s.params, lm))
+            jax.block_until_ready(renderer.camera_jit(s.structure, s.data, s.params, lm))
             times.append(time.perf_counter() - t)
         return statistics.median(times)
 

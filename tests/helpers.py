@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 
 import jax.numpy as jnp
 import numpy as np
 
-from spectralgrad.scene.load import set_by_path
+from spectralgrad.scene.load import Scene, set_by_path
 
 
 def plane_scene(**over) -> dict:
@@ -35,6 +36,13 @@ def plane_scene(**over) -> dict:
     for key, value in over.items():
         cfg = set_by_path(cfg, key, value)
     return copy.deepcopy(cfg)
+
+
+def sparse_camera(scene):
+    """`scene` with the camera's sparse loops, as the loader gives an image of
+    at least `SPARSE_CAMERA_FROM` pixels (`Structure.sparse_camera`)."""
+    st = dataclasses.replace(scene.structure, sparse_camera=scene.structure.pinhole_camera)
+    return Scene(st, scene.data, scene.params, scene.config, scene.base_dir, scene.surface_names)
 
 
 def central_difference(f, x, h):

@@ -148,7 +148,7 @@ def _pair_errors(bins: int, mode: str, reference) -> np.ndarray:
     from spectralgrad.spectra.observer import delta_e_2000
 
     scene = sg.load_scene(_pairs_scene(bins, mode))
-    _, folded = renderer._prepare(scene.structure, scene.data, scene.params)
+    _, folded = renderer.prepare(scene.structure, scene.data, scene.params)
     ours = np.asarray(folded.diffuse, np.float64).transpose(1, 0, 2)  # (lights, patches, 3)
     ref, whites = reference
     return np.stack([delta_e_2000(ours[k], ref[k], whites[k]) for k in range(len(ILLUMINANTS))])

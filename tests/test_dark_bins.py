@@ -118,13 +118,13 @@ def test_the_kept_bins_carry_all_of_the_beam_power(tmp_path):
 def test_changing_power_and_scale_does_not_recompile(tmp_path):
     scene = _band_scene(tmp_path)
     base = np.asarray(sg.render(scene))
-    sizes = render_mod._lightmap_jit._cache_size()
+    sizes = render_mod.lightmap_jit._cache_size()
     p = sg.replace(scene.params, "beams.sun.power", 10.0)
     p = sg.replace(p, "beams.sun.spectrum.scale", 3.0)
     brighter = np.asarray(sg.render(scene, p))
     p = sg.replace(p, "beams.sun.spectrum.scale", 0.5)
     sg.render(scene, p).block_until_ready()
-    assert render_mod._lightmap_jit._cache_size() == sizes
+    assert render_mod.lightmap_jit._cache_size() == sizes
     assert not np.allclose(brighter, base)  # twice the power: a brighter spot
 
 
@@ -184,7 +184,7 @@ def test_a_beam_dark_everywhere_traces_nothing(tmp_path):
     assert scene.structure.optics.beam_bins == ((),)
     assert "0 ray-wavelengths" in _beam_line(scene)
     assert "beam sun: 0 of 6 bins (6 dark, dropped)" in describe(scene)
-    world, folded = render_mod._prepare(scene.structure, scene.data, scene.params)
+    world, folded = render_mod.prepare(scene.structure, scene.data, scene.params)
     light = beams.beam_light(scene.structure, scene.data, scene.params, world, folded)
     assert light.shape == (scene.structure.texel_count, 3) and float(jnp.abs(light).max()) == 0
 

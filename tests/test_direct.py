@@ -136,7 +136,7 @@ def test_the_reference_can_fail_on_the_bins():
     from spectralgrad.passes import compose as renderer
 
     scene = sg.load_scene(_patch_scene(SOURCES["narrow UV"], mode="bins"))
-    prepare = jax.jit(renderer._prepare, static_argnums=0)
+    prepare = jax.jit(renderer.prepare, static_argnums=0)
     _, folded = prepare(scene.structure, scene.data, scene.params)
     ours = np.asarray(folded.ambient)  # what an ambient-only texel shows
     ref = np.array([_reference_xyz(p, SOURCES["narrow UV"]) for p in PATCHES.values()])

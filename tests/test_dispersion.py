@@ -494,13 +494,13 @@ def test_glass_of_index_one_without_fresnel_is_invisible():
 def test_changing_index_and_rotation_does_not_recompile():
     scene = sg.load_scene(_beam_scene("float32"))
     sg.render(scene).block_until_ready()
-    sizes = render_mod._lightmap_jit._cache_size()
+    sizes = render_mod.lightmap_jit._cache_size()
     for value in (0.2, 0.6):
         p = sg.replace(scene.params, "materials.glass.index_coefficient", value)
         p = sg.replace(p, "objects.prism.rotation", [0.0, 0.0, value * 10])
         p = sg.replace(p, "beams.sun.power", value)
         sg.render(scene, p).block_until_ready()
-    assert render_mod._lightmap_jit._cache_size() == sizes
+    assert render_mod.lightmap_jit._cache_size() == sizes
 
 
 @pytest.mark.parametrize(

@@ -18,9 +18,8 @@ import numpy as np
 import pytest
 
 import spectralgrad as sg
-from spectralgrad.scene import load as scene_mod
 
-from .helpers import central_difference, plane_scene
+from .helpers import central_difference, plane_scene, sparse_camera
 
 LIGHT = np.array([-2.5, 6.0, -2.0])
 BOX_LO, BOX_HI = np.array([0.25, 1.25, -0.25]), np.array([1.75, 2.75, 1.25])
@@ -47,23 +46,20 @@ def _images(sparse: bool):
     """The scene with the rule; without sparse loops, also without it
     (`off`) and with no shadows (`free`)."""
     out = {}
-    saved = scene_mod.SPARSE_CAMERA_FROM
-    try:
-        if sparse:  # the sparse loops, as for images of SPARSE_CAMERA_FROM pixels
-            scene_mod.SPARSE_CAMERA_FROM = 1
-            runs = (("on", {"render.supersampling": 2}),)
-        else:
-            runs = (
-                ("on", {}),
-                ("off", {"render.pixel_shadows": False}),
-                ("free", {"render.shadows": False}),
-            )
-        for name, extra in runs:
-            scene = sg.load_scene(_config(**extra))
-            assert scene.structure.sparse_camera == sparse
-            out[name] = np.asarray(sg.render(scene))
-    finally:
-        scene_mod.SPARSE_CAMERA_FROM = saved
+    if sparse:  # the sparse loops, as for images of SPARSE_CAMERA_FROM pixels
+        runs = (("on", {"render.supersampling": 2}),)
+    else:
+        runs = (
+            ("on", {}),
+            ("off", {"render.pixel_shadows": False}),
+            ("free", {"render.shadows": False}),
+        )
+    for name, extra in runs:
+        scene = sg.load_scene(_config(**extra))
+        if sparse:
+            scene = sparse_camera(scene)
+        assert scene.structure.sparse_camera == sparse
+        out[name] = np.asarray(sg.render(scene))
     return out
 
 

@@ -11,9 +11,10 @@ import spectralgrad as sg
 from spectralgrad.geometry.world import build_world
 from spectralgrad.passes import compose as render_mod
 from spectralgrad.passes.lightmap import texel_positions
+from spectralgrad.passes.tiles import DEFAULT_TILING, Tiles, Tiling
 from spectralgrad.spectra import observer
 
-from .helpers import central_difference, plane_scene
+from .helpers import central_difference, plane_scene, sparse_camera
 
 
 def _texel_luminance(scene):
@@ -235,14 +236,14 @@ def test_an_override_at_the_render_values_renders_the_same_image():
 def test_changing_a_parameter_value_does_not_recompile():
     scene = sg.load_scene(plane_scene(**{"render.precision": "float32"}))
     sg.render(scene).block_until_ready()
-    sizes = (render_mod._lightmap_jit._cache_size(), render_mod._camera_jit._cache_size())
+    sizes = (render_mod.lightmap_jit._cache_size(), render_mod.camera_jit._cache_size())
     for value in ([2.0, 4.0, 1.0], [-1.0, 2.0, 0.0]):
         p = sg.replace(scene.params, "lights.lamp.position", value)
         p = sg.replace(p, "camera.fov", 50.0)
         p = sg.replace(p, "materials.grey.diffuse.value", 0.3)
         out = sg.render(scene, p)
         assert out.dtype == jnp.float32
-    assert (render_mod._lightmap_jit._cache_size(), render_mod._camera_jit._cache_size()) == sizes
+    assert (render_mod.lightmap_jit._cache_size(), render_mod.camera_jit._cache_size()) == sizes
 
 
 def test_camera_change_reuses_the_lightmap_and_matches_a_full_render():
@@ -424,7 +425,7 @@ def test_smooth_shading_approaches_the_analytic_sphere(tmp_path):
     assert errors[True] < errors[False] / 3, errors
 
 
-def test_the_pinhole_camera_pass_equals_the_general_ray_caster(tmp_path, monkeypatch):
+def test_the_pinhole_camera_pass_equals_the_general_ray_caster(tmp_path):
     """The camera pass of a glass-free brute-force scene (edge functions, tiles
     of rays culled per tile, channel-major texels) renders what the general path
     renders: Möller–Trumbore nearest hits and `shade`, with specular from a point
@@ -450,11 +451,11 @@ def test_the_pinhole_camera_pass_equals_the_general_ray_caster(tmp_path, monkeyp
     assert data.get("clusters") is None and not st.optics.any_dielectric
     assert st.specular_split and not st.adaptive_supersampling
 
-    lm = render_mod._lightmap_jit(st, data, scene.params)  # fixed: only the camera pass differs
+    lm = render_mod.lightmap_jit(st, data, scene.params)  # fixed: only the camera pass differs
 
     @jax.jit
     def general(params):
-        world, folded = render_mod._prepare(st, data, params)
+        world, folded = render_mod.prepare(st, data, params)
         o, d = camera.generate_rays(st.width, st.height, st.supersampling, params["camera"])
         xyz = camera.shade(st, data, params, world, lm, folded, o, d)
         img = camera.assemble_image(xyz, st.width, st.height, st.supersampling)
@@ -468,28 +469,27 @@ def test_the_pinhole_camera_pass_equals_the_general_ray_caster(tmp_path, monkeyp
     assert (slow_img == 0).all(axis=-1).any() and slow_img.max() > 0.05  # background, highlights
     np.testing.assert_allclose(np.asarray(fast(scene.params)), slow_img, rtol=1e-10, atol=1e-13)
     # The same in several blocks of chunks (what large images use).
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(camera, "_CHUNKS_PER_BLOCK", 2)
-        blocked = jax.jit(lambda p: render_mod.camera_only(st, data, p, lm))(scene.params)
+    blocks = Tiling(chunks_per_block=2)
+    blocked = jax.jit(lambda p: render_mod.camera_only(st, data, p, lm, blocks))(scene.params)
     np.testing.assert_allclose(np.asarray(blocked), slow_img, rtol=1e-10, atol=1e-13)
     # Small tiles: 36 of them over the 48 x 36 rays, specular skipped
     # in those that see no ball.
-    monkeypatch.setattr(camera, "_TILE", (8, 6))
-    tiles = camera._Tiles(48, 36)
+    small = Tiling(tile=(8, 6))
+    tiles = Tiles(48, 36, small.tile)
     col, row = tiles.col_row(jnp.arange(tiles.n))
-    x, y = camera._to_plane(
+    x, y = camera.to_plane(
         (col + 0.5) / 2, (row + 0.5) / 2, st.width, st.height, scene.params["camera"]
     )
     basis = camera.camera_basis(scene.params["camera"])
-    o, d = camera._rays(x, y, basis, scene.params["camera"]["position"])
-    tri = render_mod._prepare(st, data, scene.params)[0].tri
+    o, d = camera.rays_through(x, y, basis, scene.params["camera"]["position"])
+    tri = render_mod.prepare(st, data, scene.params)[0].tri
     index = np.asarray(raycast.nearest_hit(o, d, tri, st.ray_eps).index).reshape(tiles.count, -1)
     ball = np.asarray(data["tri_material"])[np.maximum(index, 0)] == st.material_names.index(
         "shiny"
     )
     sees = (ball & (index >= 0)).any(axis=1)
     assert tiles.count == 36 and 0 < sees.sum() < 30, sees.sum()
-    fast = jax.jit(lambda p: render_mod.camera_only(st, data, p, lm))
+    fast = jax.jit(lambda p: render_mod.camera_only(st, data, p, lm, small))
     np.testing.assert_allclose(np.asarray(fast(scene.params)), slow_img, rtol=1e-10, atol=1e-13)
     # Gradients of the camera pass (the specular term moves with the lights).
     g_fast = jax.jit(jax.grad(lambda p: jnp.sum(fast(p) ** 2)))(scene.params)
@@ -547,7 +547,7 @@ def _edge_scene(tmp_path, **over):
     return sg.load_scene(cfg)
 
 
-def test_adaptive_supersampling_refines_exactly_the_edge_pixels(tmp_path, monkeypatch):
+def test_adaptive_supersampling_refines_exactly_the_edge_pixels(tmp_path):
     """With `render.adaptive_supersampling` each pixel at a geometric edge is the
     full 3 x 3 render's pixel, every other pixel the one-ray render's (float64,
     rtol 1e-10). Which pixels are refined depends on the geometry only, so the
@@ -557,46 +557,44 @@ def test_adaptive_supersampling_refines_exactly_the_edge_pixels(tmp_path, monkey
     of the tiles."""
     from spectralgrad.passes import camera
     from spectralgrad.rays import raycast
-    from spectralgrad.scene import load as scene_mod
 
-    monkeypatch.setattr(scene_mod, "SPARSE_CAMERA_FROM", 0)  # the sparse loop at this size too
     grey = {"diffuse": 0.5}  # no specular: specular only in the tiles that see the ball
     # Texel shadows: shadow-edge pixels are refined too under render.pixel_shadows
     # (tests/test_pixel_shadows.py); here only geometric edges are.
     texel = {"materials.grey": grey, "render.pixel_shadows": False}
-    adaptive = _edge_scene(tmp_path, **texel)
-    full = _edge_scene(tmp_path, **texel, **{"render.adaptive_supersampling": False})
-    one = _edge_scene(tmp_path, **texel, **{"render.supersampling": 1})
+    # The sparse loop at this size too.
+    adaptive = sparse_camera(_edge_scene(tmp_path, **texel))
+    full = sparse_camera(_edge_scene(tmp_path, **texel, **{"render.adaptive_supersampling": False}))
+    one = sparse_camera(_edge_scene(tmp_path, **texel, **{"render.supersampling": 1}))
     assert adaptive.structure.adaptive_supersampling and not full.structure.adaptive_supersampling
     assert adaptive.structure.specular_split and one.structure.specular_split
-    lm = render_mod._lightmap_jit(full.structure, full.data, full.params)
+    lm = render_mod.lightmap_jit(full.structure, full.data, full.params)
 
-    def image(scene):
-        return jax.jit(lambda p: render_mod.camera_only(scene.structure, scene.data, p, lm))
+    def image(scene, tiling=DEFAULT_TILING):
+        return jax.jit(lambda p: render_mod.camera_only(scene.structure, scene.data, p, lm, tiling))
 
     # The flags, from one Möller–Trumbore hit per pixel centre (row-major).
     st, params = adaptive.structure, adaptive.params
     cam = params["camera"]
-    world, _ = render_mod._prepare(st, adaptive.data, params)
+    world, _ = render_mod.prepare(st, adaptive.data, params)
     px, py = np.meshgrid(np.arange(st.width) + 0.5, np.arange(st.height) + 0.5)
-    x, y = camera._to_plane(
+    x, y = camera.to_plane(
         jnp.asarray(px.ravel()), jnp.asarray(py.ravel()), st.width, st.height, cam
     )
-    o, d = camera._rays(x, y, camera.camera_basis(cam), cam["position"])
+    o, d = camera.rays_through(x, y, camera.camera_basis(cam), cam["position"])
     hit = raycast.nearest_hit(o, d, world.tri, st.ray_eps)
     index = jnp.where(hit.valid, hit.index, -1).reshape(st.height, st.width)
     surface = jnp.where(index >= 0, adaptive.data["surface"][jnp.maximum(index, 0)], -1)
     flag = np.asarray(camera.edge_pixels(surface, world.tri, cam))
     assert 0.1 < flag.mean() < 0.7 and (np.asarray(index) == -1).any()
 
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(camera, "_SPARSE_BLOCK_RAYS", 90)  # 10 pixels at 3 x 3, 90 at 1
-        mp.setattr(camera, "_TILE", (8, 4))  # 3 x 4 tiles of 7 x 4 rays
-        assert camera._Tiles(st.width, st.height).count == 12
-        f_adaptive = image(adaptive)
-        got = np.asarray(f_adaptive(params))
-        w = jnp.asarray(np.random.default_rng(0).uniform(0.5, 1.5, got.shape))
-        g_adaptive = jax.jit(jax.grad(lambda p: jnp.sum(w * f_adaptive(p) ** 2)))(params)
+    # 10 pixels at 3 x 3 per block of the sparse loop, 90 at 1; 3 x 4 tiles of 7 x 4 rays.
+    small = Tiling(sparse_block_rays=90, tile=(8, 4))
+    assert Tiles(st.width, st.height, small.tile).count == 12
+    f_adaptive = image(adaptive, small)
+    got = np.asarray(f_adaptive(params))
+    w = jnp.asarray(np.random.default_rng(0).uniform(0.5, 1.5, got.shape))
+    g_adaptive = jax.jit(jax.grad(lambda p: jnp.sum(w * f_adaptive(p) ** 2)))(params)
     f_full, f_one = image(full), image(one)
     want = np.where(flag[..., None], np.asarray(f_full(params)), np.asarray(f_one(params)))
     np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-13)
@@ -617,10 +615,7 @@ def test_adaptive_supersampling_refines_exactly_the_edge_pixels(tmp_path, monkey
         h = 1e-6
 
         def loss(x):
-            with pytest.MonkeyPatch.context() as mp:
-                mp.setattr(camera, "_SPARSE_BLOCK_RAYS", 90)
-                mp.setattr(camera, "_TILE", (8, 4))
-                return float(jnp.sum(w * f_adaptive(unravel(x)) ** 2))
+            return float(jnp.sum(w * f_adaptive(unravel(x)) ** 2))
 
         fd = (loss(flat + h * v) - loss(flat - h * v)) / (2 * h)
         assert float(g_flat @ v) == pytest.approx(fd, rel=1e-6, abs=1e-9), key
@@ -660,9 +655,9 @@ def test_edge_pixels_flags_both_sides_of_a_change_and_pixels_holding_a_vertex():
 def test_z_order_visits_tiles_in_morton_order():
     """The edge loop's tile order: Morton's on a 4 x 4 grid (row-major tile
     numbers), and a permutation of the tiles on grids of any shape."""
-    from spectralgrad.passes import camera
+    from spectralgrad.passes import tiles
 
     want = [0, 1, 4, 5, 2, 3, 6, 7, 8, 9, 12, 13, 10, 11, 14, 15]
-    assert camera._z_order(4, 4).tolist() == want
+    assert tiles.z_order(4, 4).tolist() == want
     for nx, ny in ((10, 15), (3, 2), (1, 7), (30, 34)):
-        assert sorted(camera._z_order(nx, ny).tolist()) == list(range(nx * ny))
+        assert sorted(tiles.z_order(nx, ny).tolist()) == list(range(nx * ny))

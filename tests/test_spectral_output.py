@@ -122,7 +122,7 @@ def test_exact_spectral_bins_are_bin_averages():
 
 
 def test_sparse_loop_of_the_adaptive_camera_carries_any_channel_count():
-    """The adaptive camera's sparse loop (`camera._sparse`) with 5 channels: the
+    """The adaptive camera's sparse loop (`camera.shade_sparse`) with 5 channels: the
     flagged entries get the mean of their rays' values, skipped blocks zeros."""
     import jax.numpy as jnp
 
@@ -138,7 +138,7 @@ def test_sparse_loop_of_the_adaptive_camera_carries_any_channel_count():
         x, _ = xy
         return tuple(x * (c + 1) for c in range(5)), None
 
-    values, where = camera._sparse(shade_block, flag, positions, 2, jnp.float64, 5)
+    values, where = camera.shade_sparse(shade_block, flag, positions, 2, jnp.float64, 5)
     values, where = np.asarray(values), np.asarray(where)
     assert values.shape[1] == 5
     picked = where < 40

@@ -17,6 +17,8 @@ outer reflection.
 
 from __future__ import annotations
 
+from typing import Any, NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -25,15 +27,20 @@ from spectralgrad.geometry import shapes as geometry
 from spectralgrad.geometry.world import World, blend_normals, shading_normal
 from spectralgrad.optics import dielectric
 from spectralgrad.passes.lightmap import Lightmap
+from spectralgrad.passes.tiles import DEFAULT_TILING, Tiles, Tiling, z_order
 from spectralgrad.rays import raycast
 
 __all__ = [
     "camera_basis",
     "image_plane",
+    "to_plane",
+    "rays_through",
     "generate_rays",
     "assemble_image",
     "project",
     "shade",
+    "first_hit",
+    "shade_sparse",
     "camera_pass",
 ]
 
@@ -52,17 +59,12 @@ def camera_basis(cam):
     return forward, right, up
 
 
-TILE = (16, 32)  # sub-pixel rows x columns of one tile: one packet of neighbouring rays
+def _sub_pixel_tiles(width: int, height: int, supersampling: int, tiling: Tiling) -> Tiles:
+    """The general path's sub-pixel grid in tiles of `tiling.packet`."""
+    return Tiles(width * supersampling, height * supersampling, tiling.packet, even=False)
 
 
-def _tile_grid(width: int, height: int, supersampling: int):
-    """Sub-pixel grid padded to whole tiles: (rows, cols, tile rows, tile cols)."""
-    th, tw = TILE
-    rows, cols = height * supersampling, width * supersampling
-    return -(-rows // th), -(-cols // tw), th, tw
-
-
-def image_plane(width: int, height: int, supersampling: int, cam):
+def image_plane(width: int, height: int, supersampling: int, cam, tiling: Tiling = DEFAULT_TILING):
     """Image-plane coordinates of the sub-pixel grid, in tile order.
 
     Ray `i` runs along `forward + x[i] * right + y[i] * up` (see `generate_rays`
@@ -73,54 +75,51 @@ def image_plane(width: int, height: int, supersampling: int, cam):
     `(x, y, (forward, right, up))`: (N,) coordinates and the camera basis.
     """
     ss = supersampling
-    n_ty, n_tx, th, tw = _tile_grid(width, height, ss)
     forward, right, up = camera_basis(cam)
-    dtype = forward.dtype
-    sub_y = jnp.arange(n_ty * th, dtype=dtype).reshape(n_ty, 1, th, 1)
-    sub_x = jnp.arange(n_tx * tw, dtype=dtype).reshape(1, n_tx, 1, tw)
-    py = jnp.broadcast_to((sub_y + 0.5) / ss, (n_ty, n_tx, th, tw)).reshape(-1)
-    px = jnp.broadcast_to((sub_x + 0.5) / ss, (n_ty, n_tx, th, tw)).reshape(-1)
-    x, y = _to_plane(px, py, width, height, cam)
+    col, row = _sub_pixel_tiles(width, height, ss, tiling).padded_col_row(forward.dtype)
+    x, y = to_plane((col + 0.5) / ss, (row + 0.5) / ss, width, height, cam)
     return x, y, (forward, right, up)
 
 
-def _to_plane(px, py, width: int, height: int, cam):
+def to_plane(px, py, width: int, height: int, cam):
     """Image-plane coordinates of continuous pixel positions (pixel centres at +0.5)."""
     half = jnp.tan(jnp.deg2rad(cam["fov"]) / 2)
     return (2 * px / width - 1) * half * (width / height), (1 - 2 * py / height) * half
 
 
-def _rays(x, y, basis, eye):
+def rays_through(x, y, basis, eye):
     """Origins and unit directions of the rays through image-plane points `x`, `y`."""
     forward, right, up = basis
     d = _normalise(forward + x[:, None] * right + y[:, None] * up)
     return jnp.broadcast_to(eye, d.shape), d
 
 
-def generate_rays(width: int, height: int, supersampling: int, cam):
+def generate_rays(
+    width: int, height: int, supersampling: int, cam, tiling: Tiling = DEFAULT_TILING
+):
     """Primary rays through a regular sub-pixel grid, in tile order.
 
-    Rays are ordered tile by tile (`TILE` sub-pixels each, row-major inside a
-    tile), so consecutive rays are neighbours in the image: packets of them
-    form narrow cones, which is what cluster culling (`accel`) needs. The grid
-    is padded to whole tiles; `assemble_image` undoes the order and the padding.
+    Rays are ordered tile by tile (`tiling.packet` sub-pixels each, row-major
+    inside a tile; `tiles.Tiles`), so consecutive rays are neighbours in the
+    image: packets of them form narrow cones, which is what cluster culling
+    (`accel`) needs. The grid is padded to whole tiles; `assemble_image` undoes
+    the order and the padding.
 
     **Returns:**
 
     `(origins, directions)`, each (tiles * tile size, 3), unit directions.
     """
-    x, y, basis = image_plane(width, height, supersampling, cam)
-    return _rays(x, y, basis, cam["position"])
+    x, y, basis = image_plane(width, height, supersampling, cam, tiling)
+    return rays_through(x, y, basis, cam["position"])
 
 
-def assemble_image(values, width: int, height: int, supersampling: int):
+def assemble_image(
+    values, width: int, height: int, supersampling: int, tiling: Tiling = DEFAULT_TILING
+):
     """Per-ray values in tile order -> (H, W, C), box filtered over sub-pixels."""
     ss = supersampling
-    n_ty, n_tx, th, tw = _tile_grid(width, height, ss)
-    c = values.shape[-1]
-    grid = values.reshape(n_ty, n_tx, th, tw, c).transpose(0, 2, 1, 3, 4)
-    grid = grid.reshape(n_ty * th, n_tx * tw, c)[: height * ss, : width * ss]
-    return grid.reshape(height, ss, width, ss, c).mean(axis=(1, 3))
+    grid = _sub_pixel_tiles(width, height, ss, tiling).to_grid(values)
+    return grid.reshape(height, ss, width, ss, values.shape[-1]).mean(axis=(1, 3))
 
 
 def project(points, width: int, height: int, cam):
@@ -147,11 +146,12 @@ def shade(
         return _shade_through_glass(
             structure, data, params, world, lightmap, folded, origins, dirs, plane
         )
-    hit = _first_hit(structure, data, world, origins, dirs, plane)
+    hit = first_hit(structure, data, world, origins, dirs, plane)
     return _shade_hit(structure, data, params, world, lightmap, folded, origins, dirs, hit)
 
 
-def _first_hit(structure, data, world, origins, dirs, plane):
+def first_hit(structure, data, world, origins, dirs, plane):
+    """The first nearest hit of camera rays (see `shade` for `plane`)."""
     clusters = data.get("clusters")
     if plane is not None and clusters is None:
         eye, basis, x, y = plane
@@ -295,7 +295,7 @@ def _shade_through_glass(structure, data, params, world, lightmap, folded, origi
     def bounce(state, final: bool, first: bool = False):
         origins, dirs, throughput, alive, last, acc = state
         if first:  # from the camera: no surface to skip
-            hit = _first_hit(structure, data, world, origins, dirs, plane)
+            hit = first_hit(structure, data, world, origins, dirs, plane)
         else:
             hit = raycast.nearest_hit(origins, dirs, world.tri, eps, skip=last, clusters=clusters)
         idx = jnp.where(hit.valid, hit.index, 0)
@@ -347,15 +347,27 @@ def _shade_through_glass(structure, data, params, world, lightmap, folded, origi
     return state[-1]
 
 
-def camera_pass(structure, data, params, world: World, lightmap: Lightmap, folded):
-    """Render the (H, W, 3) linear sRGB image (pure, jit-safe, chunked over rays)."""
+def camera_pass(
+    structure,
+    data,
+    params,
+    world: World,
+    lightmap: Lightmap,
+    folded,
+    tiling: Tiling = DEFAULT_TILING,
+):
+    """Render the (H, W, 3) linear sRGB image (pure, jit-safe, chunked over rays).
+
+    `tiling`: the pass's work sizes (`tiles.Tiling`); they decide the compiled
+    program, never the image.
+    """
     cam = params["camera"]
     h, w, ss = structure.height, structure.width, structure.supersampling
     if structure.pinhole_camera:  # decided at load: no glass, no cluster culling
-        return _pinhole_pass(structure, data, params, world, lightmap, folded)
+        return _pinhole_pass(structure, data, params, world, lightmap, folded, tiling)
     # Glass, or a scene large enough for cluster culling.
-    x, y, basis = image_plane(w, h, ss, cam)
-    origins, dirs = _rays(x, y, basis, cam["position"])
+    x, y, basis = image_plane(w, h, ss, cam, tiling)
+    origins, dirs = rays_through(x, y, basis, cam["position"])
 
     def chunk(args):
         o, d, x, y = args
@@ -363,91 +375,50 @@ def camera_pass(structure, data, params, world: World, lightmap: Lightmap, folde
         return shade(structure, data, params, world, lightmap, folded, o, d, plane)
 
     xyz = raycast.chunked_map(chunk, (origins, dirs, x, y), structure.chunk)
-    xyz = assemble_image(xyz, w, h, ss)
+    xyz = assemble_image(xyz, w, h, ss, tiling)
     return jnp.einsum("ij,hwj->hwi", data["xyz_to_rgb"], xyz) * cam["exposure"]
 
 
-# Chunks per block of the pinhole pass: a block's intermediate arrays (about 35
-# per ray) stay bounded (a 1920 x 1080 x 4 render: 7 blocks, 0.93 GB peak RSS
-# instead of 1.7 GB in one), while a 640 x 480 x 4 render stays one block (in
-# three blocks its camera pass measured 2x slower; bench_render.py).
-_CHUNKS_PER_BLOCK = 20
-# Rays per block of the sparse loop (`_sparse`): each block is skipped under
-# a `lax.cond` once the flagged pixels are used up. A block that runs costs
-# about 0.4 ms on top of its rays (its loops' iterations), so blocks are large.
-_SPARSE_BLOCK_RAYS = 16384
-# The pinhole pass traces its rays in tiles of at most this many rays (wide,
-# high), one loop iteration each, and culls triangles per tile
-# (`raycast.pinhole_candidates`); the sparse loop, per run of about _CULL_RAYS
-# consecutive rays. Runs of a few thousand rays keep a loop iteration's
-# arrays in cache: the room's nearest hits took 3.3 ms in tiles of 64 x 64
-# rays against 7.8 ms in 5 chunks of 61,440, and its camera pass 32.6 against 48.1 ms
-# (micro-benchmarks alternating the two, 2026-12-12, on the 2-core Xeon).
-_TILE = (64, 32)
-_CULL_RAYS = 1024
+class _ZOrder:
+    """The rays of `tiles` packed in Z order of their tiles (slots), so that a run
+    of consecutive flagged rays covers a compact patch of tiles (fewer
+    triangles to test)."""
+
+    def __init__(self, tiles: Tiles):
+        z = z_order(tiles.nx, tiles.ny)  # slot -> tile
+        self.z_of = jnp.asarray(np.argsort(z).astype(np.int32))  # tile -> slot
+        self.z = jnp.asarray(z)
+        self.per, self.n = tiles.per, tiles.n
+
+    def ray_of(self, p):
+        """The tile-order ray of slot-order entry `p`."""
+        return self.z[p // self.per] * self.per + p % self.per
+
+    def slot_of(self, ray):
+        """The slot-order entry of tile-order ray `ray`."""
+        return self.z_of[ray // self.per] * self.per + ray % self.per
+
+    def pack(self, a):
+        """(n,) in tile order -> (n,) in slot order."""
+        return a.reshape(-1, self.per)[self.z].reshape(-1)
+
+    def scatter(self, rgb, values, where):
+        """`rgb` (n, C), tile order, with `values` written at slot-order entries
+        `where` (`n` for none, as `shade_sparse` gives them)."""
+        n = self.n
+        where = jnp.where(where < n, self.ray_of(jnp.minimum(where, n - 1)), n)
+        return rgb.at[where].set(values, mode="drop")
 
 
-class _Tiles:
-    """A `w x h` grid of rays in tiles of `tw x th`: tiles row-major, rays
-    row-major within a tile. The grid is padded to whole tiles; a padding ray
-    repeats the nearest ray inside the grid (its result is dropped)."""
-
-    def __init__(self, w: int, h: int, tile=None):
-        tw, th = tile or _TILE
-        self.nx, self.ny = -(-w // tw), -(-h // th)
-        # As many tiles as tiles of at most `tile`, as even as that allows (a
-        # 36-row grid is two tiles of 18 rows, not 32 + 4 and 28 rows of padding).
-        self.w, self.h, self.tw, self.th = w, h, -(-w // self.nx), -(-h // self.ny)
-        self.per = self.tw * self.th  # rays per tile
-        self.count = self.nx * self.ny  # tiles
-        self.n = self.count * self.per
-
-    def col_row(self, r):
-        """Grid column and row of ray `r` (tile order), clamped into the grid."""
-        tile, i = r // self.per, r % self.per
-        col = (tile % self.nx) * self.tw + i % self.tw
-        row = (tile // self.nx) * self.th + i // self.tw
-        return jnp.minimum(col, self.w - 1), jnp.minimum(row, self.h - 1)
-
-    def ray_at(self, col, row):
-        """The ray (tile order) at grid column `col` and row `row` (inside the grid)."""
-        tile = (row // self.th) * self.nx + col // self.tw
-        return tile * self.per + (row % self.th) * self.tw + col % self.tw
-
-    def to_grid(self, a):
-        """(n, ...) in tile order -> (h, w, ...)."""
-        rest = a.shape[1:]
-        a = a.reshape((self.ny, self.nx, self.th, self.tw) + rest)
-        a = jnp.swapaxes(a, 1, 2).reshape((self.ny * self.th, self.nx * self.tw) + rest)
-        return a[: self.h, : self.w]
-
-    def from_grid(self, a, fill):
-        """(h, w) -> (n,) in tile order, padding rays `fill`."""
-        a = jnp.pad(
-            a,
-            ((0, self.ny * self.th - self.h), (0, self.nx * self.tw - self.w)),
-            constant_values=fill,
-        )
-        return jnp.swapaxes(a.reshape(self.ny, self.th, self.nx, self.tw), 1, 2).reshape(-1)
-
-
-def _z_order(nx: int, ny: int) -> np.ndarray:
-    """The tiles of an `nx x ny` grid (row-major numbers) in Z (Morton) order."""
-    tx, ty = np.meshgrid(np.arange(nx), np.arange(ny))
-    code = np.zeros(tx.shape, np.int64)
-    for bit in range(max(nx, ny).bit_length()):
-        code |= ((tx >> bit) & 1) << (2 * bit) | ((ty >> bit) & 1) << (2 * bit + 1)
-    return np.argsort(code.reshape(-1), kind="stable").astype(np.int32)
-
-
-def _pinhole_pass(structure, data, params, world, lightmap, folded):
+def _pinhole_pass(structure, data, params, world, lightmap, folded, tiling: Tiling):
     """(H, W, 3) linear sRGB, for scenes without glass whose nearest hits are
     brute force.
 
-    **Tiles.** Rays go in tiles of `_TILE` rays (`_Tiles`): the nearest-hit
-    search tests only the triangles that can meet some ray of a tile, and
-    specular is evaluated only in tiles that show a material with a specular
-    term (`structure.specular_split`; where every material has one, everywhere).
+    **Tiles.** Rays go in tiles of `tiling.tile` rays (`tiles.Tiles`): the
+    nearest-hit search tests only the triangles that can meet some ray of a
+    tile, and specular is evaluated only in tiles that show a material with a
+    specular term (`structure.specular_split`; where every material has one,
+    everywhere).
 
     **Supersampling.** Without `structure.adaptive_supersampling`, every pixel
     is the box-filtered mean of its `ss x ss` sub-pixel rays, as in the general
@@ -455,14 +426,13 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded):
     pixels at a geometric edge (`edge_pixels`: the surface seen changes between
     neighbouring pixels, or a vertex projects into the pixel) get all `ss x ss`
     rays instead, the same rays the full grid gives them, in a loop over just
-    those pixels (`_sparse`; decided at load time, `scene.SPARSE_CAMERA_FROM`:
+    those pixels (`shade_sparse`; decided at load time, `structure.sparse_camera`:
     not for small images, where compiling the loop costs more than it saves).
 
     Which tiles and pixels get the extra work depends on the geometry and the
     camera only, never on material or light values, so a fit of those sees one
     smooth function.
     """
-    cam = params["camera"]
     ss = structure.supersampling
     height, width = structure.height, structure.width
     dtype = world.tri.dtype
@@ -472,7 +442,7 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded):
         return _pinhole_shader(structure, data, params, world, lightmap, folded, cull, trace)
 
     grid = 1 if adaptive else ss  # rays per pixel along each axis in the first loop
-    tiles = _Tiles(width * grid, height * grid)
+    tiles = Tiles(width * grid, height * grid, tiling.tile)
 
     def xy(ray):
         col, row = tiles.col_row(ray)
@@ -482,66 +452,73 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded):
     # supersampled pixels, or in a loop of their own); otherwise a tile with
     # one traces them in place.
     sparse = structure.sparse_camera
-    rgb, (hit, flag) = _run_blocks(shader(tiles.per, not sparse), tiles, structure.chunk, xy)
-    per, n = tiles.per, tiles.n
+    first = shader(tiles.per, not sparse)
+    rgb, (hit, flag) = _run_blocks(first, tiles, structure.chunk, xy, tiling.chunks_per_block)
     if adaptive or (sparse and structure.pixel_shadows):
-        # Packed in Z order of the tiles, so that a run of consecutive edge
-        # pixels covers a compact patch of tiles (fewer triangles to test).
-        z = _z_order(tiles.nx, tiles.ny)  # slot -> tile
-        z_of = jnp.asarray(np.argsort(z).astype(np.int32))  # tile -> slot
-        z = jnp.asarray(z)
+        order = _ZOrder(tiles)
+        if adaptive:
+            flagged = _refined_pixels(structure, data, params, world, tiles, order, hit, flag)
+            positions, rays = _sub_pixel_positions(tiles, order, ss, dtype), ss * ss
+        else:
+            # Shadow-edge rays the first loop did not shade: their own shadow
+            # rays, one loop iteration per block of them.
+            flagged = order.pack(flag)
 
-        def ray_of(p):  # slot-order entry -> tile-order ray
-            return z[p // per] * per + p % per
+            def positions(p):
+                col, row = tiles.col_row(order.ray_of(p))
+                x = ((col.astype(dtype) + 0.5) / grid)[:, None]
+                return x, ((row.astype(dtype) + 0.5) / grid)[:, None]
 
-    edge = None
-    channels = data["xyz_to_rgb"].shape[0]  # output channels: 3, or one per bin
-    if adaptive:
-        # edge_pixels in tile order; written by one scatter, so that the prefix
-        # sum of _compact reads it instead of recomputing it in its levels.
-        index = tiles.to_grid(hit.index)  # (H, W), -1 for none
-        surface = jnp.where(index >= 0, data["surface"][jnp.maximum(index, 0)], -1)
-        changes = tiles.from_grid(_surface_changes(surface), False).reshape(-1, per)[z]
-        col, row, inside = _vertex_pixels(world.tri, cam, width, height)
-        at = tiles.ray_at(col, row)
-        at = jnp.where(inside, z_of[at // per] * per + at % per, n)
-        edge = changes.reshape(-1).at[at].set(True, mode="drop")
-        if structure.pixel_shadows:
-            # Shadow-edge pixels are supersampled too, each sub-pixel ray with
-            # its own shadow rays: the edge is antialiased like a silhouette,
-            # in the same loop. (A loop of their own at one ray each measured
-            # about 5 ms of CPU less on the room, 61 against 66 ms, with
-            # 1-pixel steps along the edges.)
-            edge = edge | flag.reshape(-1, per)[z].reshape(-1)
-        sub = jnp.arange(ss * ss, dtype=jnp.int32)
-        sub_x = ((sub % ss).astype(dtype) + 0.5) / ss  # offsets from the pixel's corner
-        sub_y = ((sub // ss).astype(dtype) + 0.5) / ss
-
-        def subpixels(p):
-            col, row = tiles.col_row(ray_of(p))
-            return col.astype(dtype)[:, None] + sub_x, row.astype(dtype)[:, None] + sub_y
-
-        values, where = _sparse(shader(_CULL_RAYS), edge, subpixels, ss * ss, dtype, channels)
-        where = jnp.where(where < n, ray_of(jnp.minimum(where, n - 1)), n)
-        rgb = rgb.at[where].set(values, mode="drop")
-    if sparse and structure.pixel_shadows and not adaptive:
-        # Shadow-edge rays the supersampling loop did not shade: their own
-        # shadow rays, one loop iteration per block of them.
-        own = flag.reshape(-1, per)[z].reshape(-1)
-        if edge is not None:
-            own = own & ~edge
-
-        def centres(p):
-            col, row = tiles.col_row(ray_of(p))
-            return ((col.astype(dtype) + 0.5) / grid)[:, None], ((row.astype(dtype) + 0.5) / grid)[
-                :, None
-            ]
-
-        values, where = _sparse(shader(_CULL_RAYS), own, centres, 1, dtype, channels)
-        where = jnp.where(where < n, ray_of(jnp.minimum(where, n - 1)), n)
-        rgb = rgb.at[where].set(values, mode="drop")
+            rays = 1
+        channels = data["xyz_to_rgb"].shape[0]  # output channels: 3, or one per bin
+        values, where = shade_sparse(
+            shader(tiling.cull_rays),
+            flagged,
+            positions,
+            rays,
+            dtype,
+            channels,
+            tiling.sparse_block_rays,
+        )
+        rgb = order.scatter(rgb, values, where)
     image = tiles.to_grid(rgb)  # (H grid, W grid, C)
     return image.reshape(height, grid, width, grid, image.shape[-1]).mean(axis=(1, 3))
+
+
+def _refined_pixels(structure, data, params, world, tiles: Tiles, order: _ZOrder, hit, flag):
+    """(n,) in slot order: the pixels the adaptive pass supersamples.
+
+    `edge_pixels` in tile order, written by one scatter, so that the prefix sum
+    of `_compact` reads it instead of recomputing it in its levels. With
+    `structure.pixel_shadows`, shadow-edge pixels (`flag`) too, each sub-pixel
+    ray with its own shadow rays: the edge is antialiased like a silhouette, in
+    the same loop. (A loop of their own at one ray each measured about 5 ms of
+    CPU less on the room, 61 against 66 ms, with 1-pixel steps along the
+    edges.)
+    """
+    index = tiles.to_grid(hit.index)  # (H, W), -1 for none
+    surface = jnp.where(index >= 0, data["surface"][jnp.maximum(index, 0)], -1)
+    changes = order.pack(tiles.from_grid(_surface_changes(surface), False))
+    col, row, inside = _vertex_pixels(world.tri, params["camera"], tiles.w, tiles.h)
+    at = jnp.where(inside, order.slot_of(tiles.ray_at(col, row)), tiles.n)
+    edge = changes.at[at].set(True, mode="drop")
+    if structure.pixel_shadows:
+        edge = edge | order.pack(flag)
+    return edge
+
+
+def _sub_pixel_positions(tiles: Tiles, order: _ZOrder, ss: int, dtype):
+    """`positions` for `shade_sparse`: the `ss x ss` sub-pixel rays of the
+    pixels at slot-order entries `p`, the same rays the full grid gives them."""
+    sub = jnp.arange(ss * ss, dtype=jnp.int32)
+    sub_x = ((sub % ss).astype(dtype) + 0.5) / ss  # offsets from the pixel's corner
+    sub_y = ((sub // ss).astype(dtype) + 0.5) / ss
+
+    def positions(p):
+        col, row = tiles.col_row(order.ray_of(p))
+        return col.astype(dtype)[:, None] + sub_x, row.astype(dtype)[:, None] + sub_y
+
+    return positions
 
 
 def _compact(flag, size: int):
@@ -558,11 +535,19 @@ def _compact(flag, size: int):
     return out.at[slot].set(jnp.arange(n, dtype=jnp.int32), mode="drop")
 
 
-def _sparse(shade_block, flag, positions, rays: int, dtype, channels: int = 3):
+def shade_sparse(
+    shade_block,
+    flag,
+    positions,
+    rays: int,
+    dtype,
+    channels: int = 3,
+    block_rays: int = Tiling.sparse_block_rays,
+):
     """Shade the flagged entries of `flag` (n,): `rays` rays each, averaged.
 
     The flagged indices are packed to the front (`_compact`) and shaded in
-    blocks of `_SPARSE_BLOCK_RAYS // rays` entries, each block under a
+    blocks of `block_rays // rays` entries (`Tiling.sparse_block_rays`), each block under a
     `lax.cond` that skips it once they are used up. `positions(p)` gives the
     (entries, rays) pixel positions of the rays of entries `p`.
 
@@ -571,7 +556,7 @@ def _sparse(shade_block, flag, positions, rays: int, dtype, channels: int = 3):
     `mode="drop"`).
     """
     n = flag.shape[0]
-    per = max(1, min(_SPARSE_BLOCK_RAYS // rays, n))
+    per = max(1, min(block_rays // rays, n))
     blocks = -(-n // per)
     count = jnp.sum(flag)
     where = _compact(flag, blocks * per).reshape(blocks, per)
@@ -638,7 +623,7 @@ def _vertex_pixels(tri, cam, w: int, h: int):
     return col, row, front & (col >= 0) & (col < w) & (row >= 0) & (row < h)
 
 
-def _run_blocks(shade_block, tiles: _Tiles, chunk: int, pixel_xy):
+def _run_blocks(shade_block, tiles: Tiles, chunk: int, pixel_xy, chunks_per_block: int):
     """Run `shade_block` over the `tiles.n` rays of `tiles`, ray `r` through
     pixel position `pixel_xy(r)`.
 
@@ -653,7 +638,7 @@ def _run_blocks(shade_block, tiles: _Tiles, chunk: int, pixel_xy):
     """
     n, t = tiles.n, tiles.count
     n_chunks = -(-n // chunk)
-    n_blocks = -(-n_chunks // _CHUNKS_PER_BLOCK)
+    n_blocks = -(-n_chunks // chunks_per_block)
     k = -(-n_chunks // n_blocks)
     per_chunk = -(-t // (n_blocks * k))  # tiles
     tile = jnp.minimum(jnp.arange(n_blocks * k * per_chunk, dtype=jnp.int32), t - 1)
@@ -670,6 +655,68 @@ def _run_blocks(shade_block, tiles: _Tiles, chunk: int, pixel_xy):
 def _divisor_at_most(size: int, target: int) -> int:
     """The largest divisor of `size` that is at most `target` (at least 1)."""
     return max(d for d in range(1, min(size, target) + 1) if size % d == 0)
+
+
+class _Frame(NamedTuple):
+    """What every run of the pinhole pass reads (built once per call of
+    `_pinhole_shader`): the camera, the lit textures as one channel-major
+    table (`Lightmap.table`: output channels, then per-light visibility) and
+    per-triangle tables, channel-major too, for the specular term and pixel
+    shadows."""
+
+    structure: Any
+    data: Any
+    params: Any
+    world: World
+    eye: jax.Array
+    basis: tuple
+    layout: tuple
+    table: jax.Array
+    per_tri: dict
+    has_specular: jax.Array | None
+    nc: int  # output channels: 3, or one per bin
+    specular: bool  # the scene has a specular term and lights
+
+
+def _frame(structure, data, params, world, lightmap, folded) -> _Frame:
+    cam = params["camera"]
+    basis = camera_basis(cam)
+    layout = _texture_layout(structure, data)
+    table = lightmap.table(data["xyz_to_rgb"])  # (C + L, X): output channels, visibility
+    m_t = data["tri_material"]
+    n_lights = structure.light_count
+    nc = data["xyz_to_rgb"].shape[0]
+    specular = structure.any_specular and n_lights > 0
+    per_tri = {}
+    has_specular = None
+    if specular:
+        per_tri["shininess"] = folded.shininess[m_t]
+        colour = jnp.einsum("rc,mlc->mlr", data["xyz_to_rgb"], folded.specular)  # linear sRGB
+        per_tri["colour"] = colour[m_t].reshape(-1, nc * n_lights).T  # (CL, T)
+        per_tri["normal"] = world.normal.T  # (3, T)
+        if structure.any_smooth:
+            per_tri["vertex_normals"] = world.vertex_normals.reshape(-1, 9).T  # (9, T)
+            per_tri["smooth"] = world.smooth
+        has_specular = jnp.asarray(structure.material_has_specular)[m_t]
+    if structure.pixel_shadows:
+        # Each light's diffuse colour (the texel colour's `C @ (Kd * I_l)`) in the
+        # output channels (linear sRGB, a camera's raw RGB, or one per bin).
+        diffuse = jnp.einsum("rc,mlc->mlr", data["xyz_to_rgb"], folded.diffuse)
+        per_tri["diffuse"] = diffuse[m_t].reshape(-1, nc * n_lights).T  # (C L, T)
+    return _Frame(
+        structure,
+        data,
+        params,
+        world,
+        cam["position"],
+        basis,
+        layout,
+        table,
+        per_tri,
+        has_specular,
+        nc,
+        specular,
+    )
 
 
 def _pinhole_shader(structure, data, params, world, lightmap, folded, cull: int, trace=True):
@@ -693,134 +740,23 @@ def _pinhole_shader(structure, data, params, world, lightmap, folded, cull: int,
 
     The block goes in runs of `cull` consecutive rays (about: a divisor of
     `size`), one loop iteration each, small enough that a run's arrays stay in
-    cache. Per run: the nearest hit (`raycast.pinhole_hit`: edge functions, no
-    division; it tests only the triangles that can meet a ray of the run) and
-    the texel corners; the lit texture's gathers; Phong's specular term (with
-    `structure.specular_split`, under a `lax.cond` that skips a run none of
-    whose rays sees a material with a specular term); the sum, in linear sRGB.
-    Optimisation barriers between the stages measured 2 ms faster on the room
-    (24.5 against 26.6 ms), although XLA:CPU drops them before it fuses: a
-    fused loop with a gather in it does not vectorise, and is repeated for each
-    output channel, so the stages are written to need no cross-channel mixing
-    (`Lightmap.table` is already in linear sRGB). Everything is on
-    per-component (R,) arrays. The result is the same function of the
-    parameters as `shade`'s.
+    cache. Per run (`_shade_run`): the nearest hit (`raycast.pinhole_hit`:
+    edge functions, no division; it tests only the triangles that can meet a
+    ray of the run) and the texel corners; the lit texture's gathers; Phong's
+    specular term (with `structure.specular_split`, under a `lax.cond` that
+    skips a run none of whose rays sees a material with a specular term); the
+    sum, in linear sRGB. Optimisation barriers between the stages measured 2
+    ms faster on the room (24.5 against 26.6 ms), although XLA:CPU drops them
+    before it fuses: a fused loop with a gather in it does not vectorise, and
+    is repeated for each output channel, so the stages are written to need no
+    cross-channel mixing (`Lightmap.table` is already in linear sRGB).
+    Everything is on per-component (R,) arrays. The result is the same
+    function of the parameters as `shade`'s.
     """
-    cam = params["camera"]
-    forward, right, up = basis = camera_basis(cam)
-    eye = cam["position"]
-    layout = _texture_layout(structure, data)
-
-    def direction(x, y):
-        d = [forward[c] + x * right[c] + y * up[c] for c in range(3)]
-        inv = jax.lax.rsqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-        return [c * inv for c in d]
-
-    def visible(args):
-        x, y, candidates = args
-        d = jnp.stack(direction(x, y), axis=-1)
-        hit = raycast.pinhole_hit(eye, basis, x, y, d, world.tri, structure.ray_eps, candidates)
-        idx = jnp.where(hit.valid, hit.index, 0)
-        tex = _texture_index(structure, data, world, idx, [d[:, c] for c in range(3)])
-        row0, rs, fu, fv = geometry.texel_corners(layout, tex, hit.u, hit.v)
-        valid = hit.valid
-        fu0, fv0 = jnp.where(valid, 1 - fu, 0), 1 - fv
-        corners = ((row0, fu0 * fv0), (row0 + 1, fu * fv0), (row0 + rs, fu0 * fv))
-        corners += ((row0 + rs + 1, jnp.where(valid, fu, 0) * fv),)
-        return hit, corners
-
-    table = lightmap.table(data["xyz_to_rgb"])  # (C + L, X): output channels, visibility
-    m_t = data["tri_material"]
-    n_lights = structure.light_count
-    nc = data["xyz_to_rgb"].shape[0]  # output channels: 3, or one per bin
-    specular = structure.any_specular and n_lights > 0
-    per_tri = {}
-    if specular:
-        per_tri["shininess"] = folded.shininess[m_t]
-        colour = jnp.einsum("rc,mlc->mlr", data["xyz_to_rgb"], folded.specular)  # linear sRGB
-        per_tri["colour"] = colour[m_t].reshape(-1, nc * n_lights).T  # (CL, T)
-        per_tri["normal"] = world.normal.T  # (3, T)
-        if structure.any_smooth:
-            per_tri["vertex_normals"] = world.vertex_normals.reshape(-1, 9).T  # (9, T)
-            per_tri["smooth"] = world.smooth
-        has_specular = jnp.asarray(structure.material_has_specular)[m_t]
-
-    exposure = cam["exposure"]
-
-    def texels(corners, channels):
-        return [sum(wt * table[c][i] for i, wt in corners) for c in channels]
-
-    def fetch(corners):
-        return texels(corners, range(nc))
-
-    def spec_inputs(hit, corners):
-        idx = jnp.where(hit.valid, hit.index, 0)
-        got = {
-            "vis": texels(corners, range(nc, nc + n_lights)),
-            "shininess": per_tri["shininess"][idx],
-            "colour": [col[idx] for col in per_tri["colour"]],
-            "normal": _shading_normal(per_tri, idx, hit.u, hit.v),
-        }
-        return jax.lax.optimization_barrier(got)  # gathers apart from the arithmetic
-
-    def spec(args):
-        hit, corners, x, y, own = args
-
-        def run(_):
-            got = spec_inputs(hit, corners)
-            if own is not None:
-                flag, vis = own
-                got["vis"] = [jnp.where(flag, v, t) for v, t in zip(vis, got["vis"])]
-            d = direction(x, y)
-            point = [eye[c] + hit.t * d[c] for c in range(3)]
-            normal = got["normal"]
-            if structure.any_two_sided:  # the back side of a two-sided surface faces the viewer
-                idx = jnp.where(hit.valid, hit.index, 0)
-                side = _side(data, world.normal[idx], idx, d)
-                normal = [c * side for c in normal]
-            factors = _specular_factors(
-                structure, params, normal, d, point, got["shininess"], got["vis"]
-            )
-            colour = got["colour"]
-            return [sum(f * colour[nc * li + c] for li, f in enumerate(factors)) for c in range(nc)]
-
-        if not structure.specular_split:
-            return run(None)
-        shows = jnp.any(hit.valid & has_specular[jnp.where(hit.valid, hit.index, 0)])
-        return jax.lax.cond(shows, run, lambda _: [jnp.zeros_like(x) for _ in range(nc)], None)
-
-    pixel = structure.pixel_shadows
-    if pixel:
-        # Each light's diffuse colour (the texel colour's `C @ (Kd * I_l)`) in the
-        # output channels (linear sRGB, a camera's raw RGB, or one per bin).
-        diffuse = jnp.einsum("rc,mlc->mlr", data["xyz_to_rgb"], folded.diffuse)
-        per_tri["diffuse"] = diffuse[m_t].reshape(-1, nc * n_lights).T  # (C L, T)
-        edge_row = nc + 2 * n_lights
-
-    def edge_flag(hit, corners):
-        return hit.valid & (table[edge_row][corners[0][0]] > 0)
-
-    def own_shadows(args):
-        hit, corners, x, y, flag, rgb = args
-
-        def run(_):
-            return _own_shadows(
-                structure, params, world, table, per_tri, hit, corners, direction(x, y), flag, rgb
-            )
-
-        def skip(_):
-            return rgb, [jnp.ones_like(x) for _ in range(n_lights)]
-
-        return jax.lax.cond(jnp.any(flag), run, skip, None)
-
-    def combine(args):
-        rgb, extra = args
-        if extra is not None:
-            rgb = [rgb[c] + extra[c] for c in range(len(rgb))]
-        return tuple(c * exposure for c in rgb)
+    f = _frame(structure, data, params, world, lightmap, folded)
 
     def shade_block(pixel_xy):
-        x, y = _to_plane(*pixel_xy, structure.width, structure.height, cam)
+        x, y = to_plane(*pixel_xy, structure.width, structure.height, params["camera"])
         k, size = x.shape
         runs = k * (size // _divisor_at_most(size, cull))
 
@@ -832,22 +768,11 @@ def _pinhole_shader(structure, data, params, world, lightmap, folded, cull: int,
 
         x, y = fine(x), fine(y)
         box = (jnp.min(x, axis=1), jnp.max(x, axis=1), jnp.min(y, axis=1), jnp.max(y, axis=1))
-        tests = raycast.pinhole_candidates(eye, basis, world.tri, *box)  # all runs at once
+        tests = raycast.pinhole_candidates(f.eye, f.basis, world.tri, *box)  # all runs at once
 
-        def one(args):  # a run of rays, stage by stage, barriers between the stages
+        def one(args):
             x, y, order, count = args
-            candidates = tests._replace(order=order, count=count)
-            hit, corners = jax.lax.optimization_barrier(visible((x, y, candidates)))
-            rgb = jax.lax.optimization_barrier(fetch(corners))
-            flag = edge_flag(hit, corners) if pixel else None
-            own = None
-            if pixel and trace:
-                rgb, vis = own_shadows((hit, corners, x, y, flag, rgb))
-                own = (flag, vis)
-            extra = None
-            if specular:
-                extra = jax.lax.optimization_barrier(spec((hit, corners, x, y, own)))
-            return combine((rgb, extra)), hit, flag
+            return _shade_run(f, x, y, tests._replace(order=order, count=count), trace)
 
         # Under `jax.grad` each run is recomputed in the reverse pass instead of
         # keeping its intermediates for every run (`jax.checkpoint`; the
@@ -857,6 +782,112 @@ def _pinhole_shader(structure, data, params, world, lightmap, folded, cull: int,
         return tuple(coarse(c) for c in rgb), hit, flag
 
     return shade_block
+
+
+def _shade_run(f: _Frame, x, y, candidates, trace: bool):
+    """One run of rays through image-plane points `x`, `y`, stage by stage,
+    barriers between the stages: `(rgb, hit, flag)`."""
+    st = f.structure
+    pixel = st.pixel_shadows
+    hit, corners = jax.lax.optimization_barrier(_visible(f, x, y, candidates))
+    rgb = jax.lax.optimization_barrier(_texels(f, corners, range(f.nc)))
+    flag = _edge_flag(f, hit, corners) if pixel else None
+    own = None
+    if pixel and trace:
+        rgb, vis = _traced_shadows(f, hit, corners, x, y, flag, rgb)
+        own = (flag, vis)
+    extra = None
+    if f.specular:
+        extra = jax.lax.optimization_barrier(_pinhole_specular(f, hit, corners, x, y, own))
+    if extra is not None:
+        rgb = [rgb[c] + extra[c] for c in range(len(rgb))]
+    exposure = f.params["camera"]["exposure"]
+    return tuple(c * exposure for c in rgb), hit, flag
+
+
+def _direction(f: _Frame, x, y):
+    """Unit directions (3 components) of the rays through image-plane points `x`, `y`."""
+    forward, right, up = f.basis
+    d = [forward[c] + x * right[c] + y * up[c] for c in range(3)]
+    inv = jax.lax.rsqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    return [c * inv for c in d]
+
+
+def _visible(f: _Frame, x, y, candidates):
+    """The nearest hit of each ray and its four texel corners `(row, weight)`."""
+    d = jnp.stack(_direction(f, x, y), axis=-1)
+    st, world = f.structure, f.world
+    hit = raycast.pinhole_hit(f.eye, f.basis, x, y, d, world.tri, st.ray_eps, candidates)
+    idx = jnp.where(hit.valid, hit.index, 0)
+    tex = _texture_index(st, f.data, world, idx, [d[:, c] for c in range(3)])
+    row0, rs, fu, fv = geometry.texel_corners(f.layout, tex, hit.u, hit.v)
+    valid = hit.valid
+    fu0, fv0 = jnp.where(valid, 1 - fu, 0), 1 - fv
+    corners = ((row0, fu0 * fv0), (row0 + 1, fu * fv0), (row0 + rs, fu0 * fv))
+    corners += ((row0 + rs + 1, jnp.where(valid, fu, 0) * fv),)
+    return hit, corners
+
+
+def _texels(f: _Frame, corners, channels):
+    """The bilinear lookup of rows `channels` of the table at `corners`."""
+    return [sum(wt * f.table[c][i] for i, wt in corners) for c in channels]
+
+
+def _edge_flag(f: _Frame, hit, corners):
+    """Rays whose bilinear cell is `Lightmap.near_edge` (read at its first corner)."""
+    edge_row = f.nc + 2 * f.structure.light_count
+    return hit.valid & (f.table[edge_row][corners[0][0]] > 0)
+
+
+def _pinhole_specular(f: _Frame, hit, corners, x, y, own):
+    """Phong's specular term of a run, in the output channels; with
+    `structure.specular_split`, under a `lax.cond` that skips a run that shows
+    no material with one. `own`: `(flag, visibility)` of pixel shadows, or None."""
+    st = f.structure
+    nc, per_tri = f.nc, f.per_tri
+
+    def run(_):
+        idx = jnp.where(hit.valid, hit.index, 0)
+        got = {
+            "vis": _texels(f, corners, range(nc, nc + st.light_count)),
+            "shininess": per_tri["shininess"][idx],
+            "colour": [col[idx] for col in per_tri["colour"]],
+            "normal": _shading_normal(per_tri, idx, hit.u, hit.v),
+        }
+        got = jax.lax.optimization_barrier(got)  # gathers apart from the arithmetic
+        if own is not None:
+            flag, vis = own
+            got["vis"] = [jnp.where(flag, v, t) for v, t in zip(vis, got["vis"])]
+        d = _direction(f, x, y)
+        point = [f.eye[c] + hit.t * d[c] for c in range(3)]
+        normal = got["normal"]
+        if st.any_two_sided:  # the back side of a two-sided surface faces the viewer
+            idx = jnp.where(hit.valid, hit.index, 0)
+            side = _side(f.data, f.world.normal[idx], idx, d)
+            normal = [c * side for c in normal]
+        factors = _specular_factors(st, f.params, normal, d, point, got["shininess"], got["vis"])
+        colour = got["colour"]
+        return [sum(fa * colour[nc * li + c] for li, fa in enumerate(factors)) for c in range(nc)]
+
+    if not st.specular_split:
+        return run(None)
+    shows = jnp.any(hit.valid & f.has_specular[jnp.where(hit.valid, hit.index, 0)])
+    return jax.lax.cond(shows, run, lambda _: [jnp.zeros_like(x) for _ in range(nc)], None)
+
+
+def _traced_shadows(f: _Frame, hit, corners, x, y, flag, rgb):
+    """`_own_shadows` under a `lax.cond` that skips a run with no flagged ray."""
+
+    def run(_):
+        d = _direction(f, x, y)
+        return _own_shadows(
+            f.structure, f.params, f.world, f.table, f.per_tri, hit, corners, d, flag, rgb
+        )
+
+    def skip(_):
+        return rgb, [jnp.ones_like(x) for _ in range(f.structure.light_count)]
+
+    return jax.lax.cond(jnp.any(flag), run, skip, None)
 
 
 def _own_shadows(structure, params, world, table, per_tri, hit, corners, d, flag, rgb):

@@ -20,6 +20,7 @@ from spectralgrad.geometry.world import build_world
 from spectralgrad.passes.beams import beam_light, check_dark_bins
 from spectralgrad.passes.camera import camera_pass
 from spectralgrad.passes.lightmap import Lightmap, compute_lightmap
+from spectralgrad.passes.tiles import DEFAULT_TILING, Tiling
 from spectralgrad.spectra.direct import exact_fold
 from spectralgrad.spectra.materials import evaluate_spectra, fold
 
@@ -28,13 +29,18 @@ __all__ = [
     "render_image",
     "lightmap_pass",
     "camera_only",
+    "prepare",
+    "lightmap_jit",
+    "camera_jit",
     "make_renderer",
     "light_scene",
     "render_camera",
 ]
 
 
-def _prepare(structure, data, params):
+def prepare(structure, data, params):
+    """What both passes start from: the world (posed triangles and normals) and
+    the materials folded with the observer (`materials.Folded`)."""
     world = build_world(structure, data, params)
     folded = fold(data["cmf"], evaluate_spectra(structure, data, params))
     if structure.direct_light == "exact":  # static
@@ -52,26 +58,32 @@ def _light(structure, data, params, world, folded) -> Lightmap:
 
 def lightmap_pass(structure, data, params) -> Lightmap:
     """The lit textures of a scene, with the light beams deposit (pure)."""
-    world, folded = _prepare(structure, data, params)
+    world, folded = prepare(structure, data, params)
     return _light(structure, data, params, world, folded)
 
 
-def camera_only(structure, data, params, lightmap: Lightmap):
-    """The camera pass over given lit textures (pure)."""
-    world, folded = _prepare(structure, data, params)
-    return camera_pass(structure, data, params, world, lightmap, folded)
+def camera_only(structure, data, params, lightmap: Lightmap, tiling: Tiling = DEFAULT_TILING):
+    """The camera pass over given lit textures (pure; `tiling`: its work sizes,
+    `tiles.Tiling`, which decide the compiled program and never the image)."""
+    world, folded = prepare(structure, data, params)
+    return camera_pass(structure, data, params, world, lightmap, folded, tiling)
 
 
 def render_image(structure, data, params):
     """The (H, W, 3) linear sRGB image of a scene (pure, differentiable)."""
-    world, folded = _prepare(structure, data, params)
+    world, folded = prepare(structure, data, params)
     lightmap = _light(structure, data, params, world, folded)
     return camera_pass(structure, data, params, world, lightmap, folded)
 
 
-_lightmap_jit = jax.jit(lightmap_pass, static_argnums=0)
-_camera_jit = jax.jit(camera_only, static_argnums=0)
+# The passes compiled per structure: `lightmap_jit(structure, data, params)`,
+# `camera_jit(structure, data, params, lightmap)` (no checks; what benchmarks
+# time and lower).
+lightmap_jit = jax.jit(lightmap_pass, static_argnums=0)
+camera_jit = jax.jit(camera_only, static_argnums=0, static_argnames="tiling")
 _render_jit = jax.jit(render_image, static_argnums=0)
+# The names these had before they were public, still answering for code that uses them.
+_lightmap_jit, _camera_jit, _prepare = lightmap_jit, camera_jit, prepare
 
 
 def make_renderer(scene):
@@ -133,9 +145,9 @@ def render(scene, params=None):
         lightmap = cache["lightmap"]
     else:
         check_dark_bins(scene.structure, params)
-        lightmap = _lightmap_jit(scene.structure, scene.data, params)
+        lightmap = lightmap_jit(scene.structure, scene.data, params)
         cache["lightmap"], cache["lighting"] = lightmap, lighting
-    return _camera_jit(scene.structure, scene.data, params, lightmap)
+    return camera_jit(scene.structure, scene.data, params, lightmap)
 
 
 def render_uncached(scene, params=None):
@@ -171,7 +183,7 @@ def light_scene(scene, params=None) -> Lightmap:
     """
     params = scene.params if params is None else params
     check_dark_bins(scene.structure, params)
-    return _lightmap_jit(scene.structure, scene.data, params)
+    return lightmap_jit(scene.structure, scene.data, params)
 
 
 def render_camera(scene, params=None, lit: Lightmap | None = None):
@@ -194,4 +206,4 @@ def render_camera(scene, params=None, lit: Lightmap | None = None):
     params = scene.params if params is None else params
     if lit is None:
         lit = light_scene(scene, params)
-    return _camera_jit(scene.structure, scene.data, params, lit)
+    return camera_jit(scene.structure, scene.data, params, lit)

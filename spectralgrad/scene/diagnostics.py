@@ -111,8 +111,8 @@ def _camera_probe(structure, data, params):
     px = (jnp.arange(w, dtype=dtype) + 0.5) * (structure.width / w)
     py = (jnp.arange(h, dtype=dtype) + 0.5) * (structure.height / h)
     px, py = (a.reshape(-1) for a in jnp.meshgrid(px, py))
-    x, y = camera._to_plane(px, py, structure.width, structure.height, cam)
-    origins, dirs = camera._rays(x, y, camera.camera_basis(cam), cam["position"])
+    x, y = camera.to_plane(px, py, structure.width, structure.height, cam)
+    origins, dirs = camera.rays_through(x, y, camera.camera_basis(cam), cam["position"])
     o = structure.optics
     edges = data["edges"]
     central = 0.5 * (edges[:1] + edges[-1:])
