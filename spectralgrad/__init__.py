@@ -6,7 +6,8 @@ The public API:
 - `render(scene, params=None)` -> (H, W, 3) linear sRGB;
 - `replace(params, "dotted.path", value)` -> new params;
 - `light_scene(scene, params)` -> lit textures; `render_camera(scene, params, lit)`
-  -> the camera pass over them (the two passes a frame is made of);
+  -> the camera pass over them (the two passes a frame is made of; `Tiling`, the
+  camera pass's work sizes; docs/passes.md);
 - `view(scene)` -> serves the scene to a browser (`spectralgrad.viewer`);
 - `make_renderer(scene)` -> a jit-compiled `params -> image`;
 - `trace_paths(scene)` -> every beam ray's events (what `spectralgrad trace` writes);
@@ -38,6 +39,7 @@ _PUBLIC = {
     "render": "passes.compose",
     "render_camera": "passes.compose",
     "render_image": "passes.compose",
+    "Tiling": "passes.tiles",
     "Scene": "scene.load",
     "Structure": "scene.load",
     "describe": "scene.load",
@@ -86,6 +88,7 @@ __all__ = [
     "render_camera",
     "render_image",
     "replace",
+    "Tiling",
     "trace_paths",
     "view",
 ]

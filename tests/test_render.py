@@ -10,6 +10,7 @@ import pytest
 import spectralgrad as sg
 from spectralgrad.geometry.world import build_world
 from spectralgrad.passes import compose as render_mod
+from spectralgrad.passes.film import Film
 from spectralgrad.passes.lightmap import texel_positions
 from spectralgrad.passes.tiles import DEFAULT_TILING, Tiles, Tiling
 from spectralgrad.spectra import observer
@@ -459,7 +460,7 @@ def test_the_pinhole_camera_pass_equals_the_general_ray_caster(tmp_path):
         o, d = camera.generate_rays(st.width, st.height, st.supersampling, params["camera"])
         xyz = camera.shade(st, data, params, world, lm, folded, o, d)
         img = camera.assemble_image(xyz, st.width, st.height, st.supersampling)
-        return jnp.einsum("ij,hwj->hwi", data["xyz_to_rgb"], img) * params["camera"]["exposure"]
+        return Film.of(data, params).develop(img)
 
     @jax.jit
     def fast(params):

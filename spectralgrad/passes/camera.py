@@ -26,6 +26,8 @@ import numpy as np
 from spectralgrad.geometry import shapes as geometry
 from spectralgrad.geometry.world import World, blend_normals, shading_normal
 from spectralgrad.optics import dielectric
+from spectralgrad.optics.lights import light_directions, light_directions_split
+from spectralgrad.passes.film import Film
 from spectralgrad.passes.lightmap import Lightmap
 from spectralgrad.passes.tiles import DEFAULT_TILING, Tiles, Tiling, z_order
 from spectralgrad.rays import raycast
@@ -60,7 +62,14 @@ def camera_basis(cam):
 
 
 def _sub_pixel_tiles(width: int, height: int, supersampling: int, tiling: Tiling) -> Tiles:
-    """The general path's sub-pixel grid in tiles of `tiling.packet`."""
+    """The general path's sub-pixel grid in tiles of `tiling.packet`.
+
+    Not evened out as the pinhole pass's tiles are: cluster culling
+    (`accel.search`) cuts a chunk into packets of `accel.PACKET_SIZE`
+    consecutive rays, and a tile of exactly that many rays is one packet, one
+    compact patch of the image; tiles of another size would make packets
+    straddle two tiles and widen their cones.
+    """
     return Tiles(width * supersampling, height * supersampling, tiling.packet, even=False)
 
 
@@ -239,28 +248,14 @@ def _specular_terms(structure, params, n, d, point, shininess, vis, colour):
 def _specular_factors(structure, params, n, d, point, shininess, vis):
     """Per light, the scalar `(V.R)^n falloff visibility` of Phong's specular term.
 
-    XLA:CPU vectorises (R,) arrays far better than (R, L, 3) ones. `V.R = 2
+    On per-component arrays (`lights.light_directions_split`). `V.R = 2
     (N.L)(N.V) - L.V` needs no reflected vector; `x^n` is `exp(n log x)`, which
     XLA:CPU runs about 4x faster than its `pow`.
     """
     v = [-c for c in d]
     ndotv = n[0] * v[0] + n[1] * v[1] + n[2] * v[2]
     out = []
-    for k, (name, kind) in enumerate(zip(structure.light_names, structure.light_kinds)):
-        p = params["lights"][name]
-        if kind == "point":
-            vec = [p["position"][c] - point[c] for c in range(3)]
-            d2 = vec[0] * vec[0] + vec[1] * vec[1] + vec[2] * vec[2]
-            ok = d2 > 0
-            safe = jnp.where(ok, d2, 1)
-            inv = jnp.where(ok, jax.lax.rsqrt(safe), 0)
-            ldir = [c * inv for c in vec]
-            fall = inv * inv
-        else:
-            w = -p["direction"]
-            w = w / jnp.sqrt(jnp.sum(w * w))
-            ldir = [w[c] for c in range(3)]
-            fall = 1.0
+    for k, (ldir, fall) in enumerate(light_directions_split(structure, params, point)):
         ndotl = n[0] * ldir[0] + n[1] * ldir[1] + n[2] * ldir[2]
         ldotv = ldir[0] * v[0] + ldir[1] * v[1] + ldir[2] * v[2]
         vdotr = 2 * ndotl * ndotv - ldotv
@@ -376,7 +371,7 @@ def camera_pass(
 
     xyz = raycast.chunked_map(chunk, (origins, dirs, x, y), structure.chunk)
     xyz = assemble_image(xyz, w, h, ss, tiling)
-    return jnp.einsum("ij,hwj->hwi", data["xyz_to_rgb"], xyz) * cam["exposure"]
+    return Film.of(data, params).develop(xyz)
 
 
 class _ZOrder:
@@ -668,6 +663,7 @@ class _Frame(NamedTuple):
     data: Any
     params: Any
     world: World
+    film: Film
     eye: jax.Array
     basis: tuple
     layout: tuple
@@ -680,18 +676,19 @@ class _Frame(NamedTuple):
 
 def _frame(structure, data, params, world, lightmap, folded) -> _Frame:
     cam = params["camera"]
+    film = Film.of(data, params)
     basis = camera_basis(cam)
     layout = _texture_layout(structure, data)
-    table = lightmap.table(data["xyz_to_rgb"])  # (C + L, X): output channels, visibility
+    table = lightmap.table(film.response)  # (C + L, X): output channels, visibility
     m_t = data["tri_material"]
     n_lights = structure.light_count
-    nc = data["xyz_to_rgb"].shape[0]
+    nc = film.channels
     specular = structure.any_specular and n_lights > 0
     per_tri = {}
     has_specular = None
     if specular:
         per_tri["shininess"] = folded.shininess[m_t]
-        colour = jnp.einsum("rc,mlc->mlr", data["xyz_to_rgb"], folded.specular)  # linear sRGB
+        colour = film.per_light(folded.specular)  # linear sRGB
         per_tri["colour"] = colour[m_t].reshape(-1, nc * n_lights).T  # (CL, T)
         per_tri["normal"] = world.normal.T  # (3, T)
         if structure.any_smooth:
@@ -701,13 +698,14 @@ def _frame(structure, data, params, world, lightmap, folded) -> _Frame:
     if structure.pixel_shadows:
         # Each light's diffuse colour (the texel colour's `C @ (Kd * I_l)`) in the
         # output channels (linear sRGB, a camera's raw RGB, or one per bin).
-        diffuse = jnp.einsum("rc,mlc->mlr", data["xyz_to_rgb"], folded.diffuse)
+        diffuse = film.per_light(folded.diffuse)
         per_tri["diffuse"] = diffuse[m_t].reshape(-1, nc * n_lights).T  # (C L, T)
     return _Frame(
         structure,
         data,
         params,
         world,
+        film,
         cam["position"],
         basis,
         layout,
@@ -801,8 +799,7 @@ def _shade_run(f: _Frame, x, y, candidates, trace: bool):
         extra = jax.lax.optimization_barrier(_pinhole_specular(f, hit, corners, x, y, own))
     if extra is not None:
         rgb = [rgb[c] + extra[c] for c in range(len(rgb))]
-    exposure = f.params["camera"]["exposure"]
-    return tuple(c * exposure for c in rgb), hit, flag
+    return f.film.expose(rgb), hit, flag
 
 
 def _direction(f: _Frame, x, y):
@@ -906,8 +903,6 @@ def _own_shadows(structure, params, world, table, per_tri, hit, corners, d, flag
 
     **Returns:** `(rgb, visibility)`: C (output channels) and L arrays like `x`'s.
     """
-    from spectralgrad.passes.lightmap import light_directions
-
     n_lights, eps = structure.light_count, structure.ray_eps
     nc = len(rgb)  # output channels
     idx = jnp.where(hit.valid, hit.index, 0)

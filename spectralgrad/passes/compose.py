@@ -186,7 +186,7 @@ def light_scene(scene, params=None) -> Lightmap:
     return lightmap_jit(scene.structure, scene.data, params)
 
 
-def render_camera(scene, params=None, lit: Lightmap | None = None):
+def render_camera(scene, params=None, lit: Lightmap | None = None, tiling: Tiling | None = None):
     """Run the camera pass over lit textures: the image seen from `params["camera"]`.
 
     `render_camera(scene, params, light_scene(scene, params))` equals
@@ -198,6 +198,8 @@ def render_camera(scene, params=None, lit: Lightmap | None = None):
     - `scene`: a `Scene`.
     - `params`: a parameter pytree (default: `scene.params`).
     - `lit`: lit textures from `light_scene` (default: computed from `params`).
+    - `tiling`: the camera pass's work sizes (`Tiling`; default: the loader's).
+      Another tiling is another compile, never another image.
 
     **Returns:**
 
@@ -206,4 +208,6 @@ def render_camera(scene, params=None, lit: Lightmap | None = None):
     params = scene.params if params is None else params
     if lit is None:
         lit = light_scene(scene, params)
-    return camera_jit(scene.structure, scene.data, params, lit)
+    if tiling is None:
+        return camera_jit(scene.structure, scene.data, params, lit)
+    return camera_jit(scene.structure, scene.data, params, lit, tiling=tiling)

@@ -20,6 +20,8 @@ import jax
 import jax.numpy as jnp
 
 from spectralgrad.geometry.world import World, shading_normal
+from spectralgrad.optics.lights import light_directions
+from spectralgrad.passes.film import Film
 from spectralgrad.rays import raycast
 
 __all__ = ["Lightmap", "light_factors", "compute_lightmap"]
@@ -49,7 +51,7 @@ class Lightmap(NamedTuple):
     near_edge: jax.Array | None = None
 
     def table(self, xyz_to_rgb) -> jax.Array:
-        """(C + L, X): each texel's colour in the output channels (`xyz_to_rgb @
+        """(C + L, X): each texel's colour in the output channels (`Film.rows`: `xyz_to_rgb @
         xyz`: linear sRGB, a camera's raw RGB, or one per bin) and its
         `visibility`, one row per channel.
 
@@ -57,50 +59,16 @@ class Lightmap(NamedTuple):
         so its gathers and the arithmetic on them vectorise, and a pixel's
         colour needs no 3 x 3 product (whose fusion with the gathers repeated
         them for each output channel: 6 ms of the room's camera pass).
-        `renderer` stores it with the lit textures (`planar`), so camera-only
+        `compose` stores it with the lit textures (`planar`), so camera-only
         renders do not compute it.
         """
         if self.planar is not None:
             return self.planar
-        rgb = jnp.asarray(xyz_to_rgb, self.xyz.dtype) @ self.xyz.T
+        rgb = Film(xyz_to_rgb).rows(self.xyz)
         rows = [rgb, self.visibility.T]
         if self.unshadowed is not None:  # (C + 2L + 1, X): then `unshadowed`, `near_edge`
             rows += [self.unshadowed.T, self.near_edge[None]]
         return jnp.concatenate(rows, axis=0)
-
-
-def _safe_norm(v):
-    sq = jnp.sum(v * v, axis=-1)
-    ok = sq > 0
-    return jnp.where(ok, jnp.sqrt(jnp.where(ok, sq, 1)), 0)
-
-
-def light_directions(structure, params, points):
-    """Unit directions to each light, their distances and the inverse-square falloff.
-
-    **Returns:**
-
-    `(dirs (..., L, 3), dist (..., L), falloff (..., L))`; for directional
-    lights `dist` is `inf` and `falloff` is 1.
-    """
-    dirs, dist, fall = [], [], []
-    for name, kind in zip(structure.light_names, structure.light_kinds):
-        p = params["lights"][name]
-        if kind == "point":
-            vec = p["position"] - points
-            d = _safe_norm(vec)
-            ok = d > 0
-            safe_d = jnp.where(ok, d, 1)
-            dirs.append(jnp.where(ok[..., None], vec / safe_d[..., None], 0))
-            dist.append(d)
-            fall.append(jnp.where(ok, 1 / safe_d**2, 0))
-        else:
-            w = -p["direction"]
-            w = w / _safe_norm(w)
-            dirs.append(jnp.broadcast_to(w, points.shape))
-            dist.append(jnp.full(points.shape[:-1], jnp.inf, points.dtype))
-            fall.append(jnp.ones(points.shape[:-1], points.dtype))
-    return jnp.stack(dirs, -2), jnp.stack(dist, -1), jnp.stack(fall, -1)
 
 
 def light_factors(

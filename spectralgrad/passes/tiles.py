@@ -34,7 +34,8 @@ class Tiling:
       pass 32.6 against 48.1 ms (micro-benchmarks alternating the two,
       2026-12-12, on the 2-core Xeon).
     - `packet`: (wide, high) sub-pixels per tile of the general camera path
-      (glass, cluster culling): one packet of neighbouring rays.
+      (glass, cluster culling): one packet of neighbouring rays, as many as
+      `accel.PACKET_SIZE` (512), the rays cluster culling tests together.
     - `chunks_per_block`: chunks per block of the pinhole pass: a block's
       intermediate arrays (about 35 per ray) stay bounded (a 1920 x 1080 x 4
       render: 7 blocks, 0.93 GB peak RSS instead of 1.7 GB in one), while a
