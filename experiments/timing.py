@@ -61,8 +61,8 @@ def full_render(scene):
     from spectralgrad.passes import compose as renderer
 
     st, data, params = scene.structure, scene.data, scene.params
-    lightmap = renderer._lightmap_jit(st, data, params)
-    return jax.block_until_ready(renderer._camera_jit(st, data, params, lightmap))
+    lightmap = renderer.lightmap_jit(st, data, params)
+    return jax.block_until_ready(renderer.camera_jit(st, data, params, lightmap))
 
 
 def environment() -> dict:

@@ -407,9 +407,9 @@ class SpectralgradRenderer:
         from spectralgrad.passes import compose as renderer
 
         st, data, params = self.scene.structure, self.scene.data, self.scene.params
-        lm = renderer._lightmap_jit(st, data, params)
+        lm = renderer.lightmap_jit(st, data, params)
         return timing.warm_time(
-            lambda: renderer._camera_jit(st, data, params, lm), repeats, warmup=False
+            lambda: renderer.camera_jit(st, data, params, lm), repeats, warmup=False
         )
 
 
