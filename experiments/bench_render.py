@@ -3,8 +3,8 @@
     .venv/bin/python -m experiments.bench_render configs/room.toml --width 640 --height 480
 
 Prints one table; `--json FILE` also writes the numbers. Times are wall-clock
-on this machine; the host sometimes gives only one core's worth of CPU, so
-compare numbers from the same run.
+on the host it runs on, whose speed may drift with other work, so compare
+numbers from the same run.
 
 `--grad` measures `jax.grad` of an image loss instead, per pass (the lightmap
 pass alone, the camera pass over fixed lit textures, and end to end), each in

@@ -16,7 +16,7 @@ Per scene: starts the viewer (warm-up compiles), opens it in headless Chromium
 - compiles: `jax_log_compiles` records counted from the end of the warm-up to
   the end of the drag and the slider moves (the goal is none).
 
-Wall-clock times on this machine; other work may share it (say so with them).
+Wall-clock times on the host it runs on, which other work may share (say so with them).
 Needs pip `playwright` and Debian's chromium.
 """
 

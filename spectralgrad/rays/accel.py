@@ -2,7 +2,8 @@
 
 Per-ray tree traversal (a stack machine in a `while_loop` under `vmap`) runs
 badly on XLA:CPU: every step of every ray pays for gathers and stack scatters,
-and it lost to brute force up to about 20,000 triangles on this machine.
+and it lost to brute force up to about 20,000 triangles on a 2-core AVX-512
+Xeon (`python -m experiments.bench_accel`).
 Instead the triangles are grouped at load time into spatially compact clusters
 (the leaves of a median-split tree, `CLUSTER_SIZE` triangles each), and rays
 are processed in packets of neighbouring rays (consecutive camera pixels,
