@@ -574,12 +574,12 @@ spread_direction = [0.0, 0.0, 1.0]
 def test_trace_command_writes_every_path(tmp_path):
     import json
 
-    from .test_cli import run
+    from .subprocesses import run_cli
 
     cfg = tmp_path / "prism.toml"
     cfg.write_text(TRACE_SCENE)
     out = tmp_path / "paths.json"
-    r = run("trace", cfg, "-o", out, "--quiet", cwd=tmp_path)
+    r = run_cli("trace", cfg, "-o", out, "--quiet", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     paths = json.loads(out.read_text())
     assert len(paths["paths"]) == 2 * 3
@@ -602,7 +602,7 @@ def test_trace_command_writes_every_path(tmp_path):
     assert first["events"][-1]["surface"].startswith("room.")
     # No beam: one line, exit code 2.
     cfg.write_text(TRACE_SCENE.split("[beams.sun]")[0])
-    r = run("trace", cfg, "-o", out, cwd=tmp_path)
+    r = run_cli("trace", cfg, "-o", out, cwd=tmp_path)
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "no beam source" in r.stderr
-    r = run("trace", cfg, "-o", tmp_path / "paths.txt", cwd=tmp_path)
+    r = run_cli("trace", cfg, "-o", tmp_path / "paths.txt", cwd=tmp_path)
     assert r.returncode == 2 and "unknown output format" in r.stderr

@@ -392,7 +392,6 @@ MATERIAL = {
         f"linear: n at reference_wavelength (default {_D['base_index']:g})",
         "",
         low=1.0,
-        open_low=True,
         only_for=_DIELECTRIC,
     ),
     "index_coefficient": Field(
