@@ -69,7 +69,7 @@ def test_info_lists_structure_and_skipped_passes(scene_file, tmp_path):
     r = run_cli("info", scene_file, "--set", "render.shadows=false", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     for text in [
-        "triangles: 2",
+        "triangles: 2 in 1 object (floor)\n",
         "texels: 1600\n",
         # A 10 x 10 quad, two-sided: 2 sides x 2 triangles x 20 x 20.
         "  floor: 1600 (2 per unit, at most 512 per edge)",

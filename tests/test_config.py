@@ -99,6 +99,7 @@ def test_an_objects_texel_density_changes_only_its_own_texels():
     )
     assert same.object_texel_counts() == base
     text = describe(finer)
+    assert "triangles: 14 in 2 objects (floor, box)\n" in text
     assert f"texels: {finer.structure.texel_count}\n" in text
     assert "  box: 1200 (10 per unit, at most 512 per edge)" in text
     assert f"  floor: {base['floor']} (4 per unit, at most 512 per edge)" in text

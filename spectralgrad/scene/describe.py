@@ -171,7 +171,7 @@ def describe(scene: Scene) -> str:
         else "brute force"
     )
     lines = [
-        f"triangles: {s.triangle_count} in {len(s.object_names)} objects "
+        f"triangles: {s.triangle_count} in {_plural(len(s.object_names), 'object')} "
         f"({', '.join(s.object_names)})",
         f"texels: {s.texel_count}",
         *_object_texel_lines(scene),
