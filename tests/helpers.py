@@ -9,7 +9,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from spectralgrad.config.paths import set_by_path
-from spectralgrad.scene.structure import Scene
 
 
 def plane_scene(**over) -> dict:
@@ -43,7 +42,7 @@ def sparse_camera(scene):
     """`scene` with the camera's sparse loops, as the loader gives an image of
     at least `SPARSE_CAMERA_FROM` pixels (`Structure.sparse_camera`)."""
     st = dataclasses.replace(scene.structure, sparse_camera=scene.structure.pinhole_camera)
-    return Scene(st, scene.data, scene.params, scene.config, scene.base_dir, scene.surface_names)
+    return scene.with_structure(st)
 
 
 def central_difference(f, x, h):

@@ -58,6 +58,11 @@ __all__ = ["load_config", "load_scene", "texel_settings", "two_sided_layout"]
 SPARSE_CAMERA_FROM = 256 * 256
 
 
+def uses_sparse_camera(pinhole: bool, width: int, height: int) -> bool:
+    """Whether a camera pass of this size runs its sparse loops (`Structure.sparse_camera`)."""
+    return pinhole and width * height >= SPARSE_CAMERA_FROM
+
+
 def load_config(source) -> tuple[dict, pathlib.Path]:
     """Read a TOML file (or take a dict) and return it with its base directory."""
     if isinstance(source, dict):
@@ -466,7 +471,7 @@ def _structure(cfg, params, data, objects, optics, spectra, grid_note, fine) -> 
         ),
         grid_note=grid_note,
         pinhole_camera=pinhole,
-        sparse_camera=pinhole and r["width"] * r["height"] >= SPARSE_CAMERA_FROM,
+        sparse_camera=uses_sparse_camera(pinhole, r["width"], r["height"]),
         adaptive_requested=r["adaptive_supersampling"],
         direct_light=r["direct_light"],
         fine_grid=fine,

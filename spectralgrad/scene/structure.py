@@ -140,6 +140,13 @@ class Scene:
             self.structure, self.data, params, self.config, self.base_dir, self.surface_names
         )
 
+    def with_structure(self, structure: Structure) -> Scene:
+        """A scene that shares data and parameters but has another structure
+        (another image size, other loops: another compile)."""
+        return Scene(
+            structure, self.data, self.params, self.config, self.base_dir, self.surface_names
+        )
+
     def replace(self, path: str, value) -> Scene:
         """A scene whose parameter at the dotted `path` has a new value."""
         return self.with_params(replace(self.params, path, value))

@@ -22,7 +22,7 @@ from spectralgrad.config.paths import replace
 from spectralgrad.errors import ConfigError
 from spectralgrad.optics import dielectric
 from spectralgrad.passes.compose import light_scene, render_camera
-from spectralgrad.scene.load import SPARSE_CAMERA_FROM
+from spectralgrad.scene.load import uses_sparse_camera
 from spectralgrad.scene.structure import Scene
 from spectralgrad.spectra import observer
 
@@ -44,11 +44,9 @@ def sized_scene(scene: Scene, width: int, height: int, supersampling: int) -> Sc
         width=width,
         height=height,
         supersampling=supersampling,
-        sparse_camera=s.pinhole_camera and width * height >= SPARSE_CAMERA_FROM,
+        sparse_camera=uses_sparse_camera(s.pinhole_camera, width, height),
     )
-    return Scene(
-        structure, scene.data, scene.params, scene.config, scene.base_dir, scene.surface_names
-    )
+    return scene.with_structure(structure)
 
 
 def _camera_snapshot(cam) -> vcam.BrowserCamera:
