@@ -99,3 +99,25 @@ def test_stability_quick(tmp_path):
         assert r["image_nonfinite"] == 0 and r["grad_nonfinite"] == 0
         assert r["f32_rel_error"] < 1e-3
         assert r["image_mean"] > 0
+
+
+@pytest.mark.slow
+def test_bench_devices_one_case(tmp_path, capsys):
+    out_json = tmp_path / "devices.json"
+    load("bench_devices").main(
+        [
+            "--cases",
+            "prism lightmap+beams",
+            "--rounds",
+            "1",
+            "--repeats",
+            "1",
+            "--json",
+            str(out_json),
+        ]
+    )
+    (row,) = json.loads(out_json.read_text())
+    assert row["case"] == "prism lightmap+beams"
+    assert row["one_device_ms"] > 0 and row["all_devices_ms"] > 0
+    assert math.isclose(row["speedup"], row["one_device_ms"] / row["all_devices_ms"])
+    assert "prism lightmap+beams" in capsys.readouterr().out

@@ -236,11 +236,13 @@ def main(argv=None) -> int:
 def _run(args) -> int:
     import warnings
 
+    from spectralgrad.cli.devices import show_cpu_devices
     from spectralgrad.cli.xla_cache import enable_compilation_cache
     from spectralgrad.scene.diagnostics import show_one_line
 
     warnings.showwarning = show_one_line  # a SceneWarning is one line on stderr
     try:
+        show_cpu_devices()
         enable_compilation_cache()
         if args.command == "render":
             return _render(args)

@@ -44,10 +44,10 @@ class Field:
 
     - `kind`: "float", "int", "bool", "str", "vec3", "scale" (a float or a vec3),
       "spectrum", "table" (a table of strings), "choice", "auto_float" (a float
-      or the string "auto"), "response" (a camera name or a file table, checked
-      by `observer.load_response`), "subtable" (a table checked against
-      `SUBTABLES[sub]`), or "floats" (a number or a list of them: a Gaussian
-      spectrum's `center`, `width`, `peak`).
+      or the string "auto"), "auto_int" (an integer or "auto"), "response" (a
+      camera name or a file table, checked by `observer.load_response`),
+      "subtable" (a table checked against `SUBTABLES[sub]`), or "floats" (a
+      number or a list of them: a Gaussian spectrum's `center`, `width`, `peak`).
     - `low`/`high`: bounds; `open_low`/`open_high` make them strict.
     - `choices`: the allowed strings for "choice".
     """
@@ -129,6 +129,12 @@ def _check_value(value: Any, where: str, field: Field) -> Any:
         if isinstance(value, str):
             raise ConfigError(where, 'expected a number or "auto"', value)
         return float(check_number(value, where, field))
+    if kind == "auto_int":
+        if value == "auto":
+            return value
+        if isinstance(value, str):
+            raise ConfigError(where, 'expected a positive integer or "auto"', value)
+        return int(check_number(value, where, field, integer=True))
     if kind == "subtable":
         return check_subtable(value, where, field.sub)
     if kind == "int":
@@ -259,6 +265,16 @@ RENDER = {
         True,
         "the camera traces its own shadow rays at pixels whose texels disagree about a light's"
         " visibility (shadow edges exact to the pixel). Without glass or cluster culling",
+    ),
+    "devices": Field(
+        "auto_int",
+        "auto",
+        'devices each pass splits its rays across (texels, camera rays, beam rays); "auto":'
+        " every device of JAX's default backend. The command line shows a CPU as one device"
+        " per core (SPECTRALGRAD_CPU_DEVICES overrides); the image does not depend on it",
+        "",
+        low=1,
+        high=4096,
     ),
     "precision": Field(
         "choice",

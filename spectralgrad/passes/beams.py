@@ -54,6 +54,7 @@ import numpy as np
 from spectralgrad.errors import ConfigError
 from spectralgrad.geometry.transforms import face_areas, normalise
 from spectralgrad.optics import dielectric
+from spectralgrad.passes.devices import split_map, split_sum
 from spectralgrad.rays import raycast
 from spectralgrad.spectra.spectrum import SpectrumSpec, evaluate_spectrum
 
@@ -566,8 +567,18 @@ def trace_beam(structure, data, params, world, b: int, wavelengths, bins):
     origins, dirs, column, power = beam_rays(structure, data, params, b, wavelengths, bins)
     n_table = dielectric.index_table(structure, params, wavelengths)
     bounces = structure.optics.beam_bounces[b]
-    dep, events = trace(structure, data, world, n_table, origins, dirs, column, power, bounces)
-    return column, power, dep, events
+
+    devices = structure.devices
+    if devices == 1:
+        dep, events = trace(structure, data, world, n_table, origins, dirs, column, power, bounces)
+        return column, power, dep, events
+
+    def share(rows):  # Events are (bounces + 1, P): ray-major while split
+        dep, events = trace(structure, data, world, n_table, *rows, bounces)
+        return dep, jax.tree_util.tree_map(lambda a: jnp.swapaxes(a, 0, 1), events)
+
+    dep, events = split_map(share, (origins, dirs, column, power), devices)
+    return column, power, dep, jax.tree_util.tree_map(lambda a: jnp.swapaxes(a, 0, 1), events)
 
 
 def _texel_area(data, world):
@@ -686,6 +697,10 @@ def median_filter(data, values):
     return jnp.median(jnp.stack(neighbours), axis=0)
 
 
+def _splat_rows(data, texel_count: int, sigma: float, rows):
+    return splat(data, texel_count, *rows, sigma)
+
+
 def beam_light(structure, data, params, world, folded):
     """The XYZ every texel reflects of the light all beams deposit: (X, 3) (pure).
 
@@ -714,7 +729,11 @@ def beam_light(structure, data, params, world, folded):
         width = data["edges"][1:] - data["edges"][:-1]
         irradiance = dep.power / (area[safe] * width[k])
         xyz = folded.response[m, :, k] * irradiance[:, None]
-        light = splat(data, structure.texel_count, dep.index, dep.u, dep.v, xyz, o.beam_sigma[b])
+        light = split_sum(
+            functools.partial(_splat_rows, data, structure.texel_count, o.beam_sigma[b]),
+            (dep.index, dep.u, dep.v, xyz),
+            structure.devices,
+        )
         if o.beam_median[b]:
             light = median_filter(data, light)
         total = total + light

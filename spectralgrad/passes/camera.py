@@ -28,6 +28,7 @@ from spectralgrad.geometry.transforms import normalise
 from spectralgrad.geometry.world import World, blend_normals, shading_normal
 from spectralgrad.optics import dielectric
 from spectralgrad.optics.lights import light_directions, light_directions_split
+from spectralgrad.passes.devices import chunk_for, split_map
 from spectralgrad.passes.film import Film
 from spectralgrad.passes.lightmap import Lightmap
 from spectralgrad.passes.tiles import DEFAULT_TILING, Tiles, Tiling, z_order
@@ -364,7 +365,13 @@ def camera_pass(
         plane = (cam["position"], basis, x, y)
         return shade(structure, data, params, world, lightmap, folded, o, d, plane)
 
-    xyz = raycast.chunked_map(chunk, (origins, dirs, x, y), structure.chunk)
+    xyz = split_map(
+        lambda a: raycast.chunked_map(
+            chunk, a, chunk_for(a[0].shape[0], structure.chunk, structure.devices)
+        ),
+        (origins, dirs, x, y),
+        structure.devices,
+    )
     xyz = assemble_image(xyz, w, h, ss, tiling)
     return Film.of(data, params).develop(xyz)
 
@@ -443,7 +450,9 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded, tiling: Tili
     # one traces them in place.
     sparse = structure.sparse_camera
     first = shader(tiles.per, not sparse)
-    rgb, (hit, flag) = _run_blocks(first, tiles, structure.chunk, xy, tiling.chunks_per_block)
+    rgb, (hit, flag) = _run_blocks(
+        first, tiles, structure.chunk, xy, tiling.chunks_per_block, structure.devices
+    )
     if adaptive or (sparse and structure.pixel_shadows):
         order = _ZOrder(tiles)
         if adaptive:
@@ -469,6 +478,7 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded, tiling: Tili
             dtype,
             channels,
             tiling.sparse_block_rays,
+            structure.devices,
         )
         rgb = order.scatter(rgb, values, where)
     image = tiles.to_grid(rgb)  # (H grid, W grid, C)
@@ -533,6 +543,7 @@ def shade_sparse(
     dtype,
     channels: int = 3,
     block_rays: int = Tiling.sparse_block_rays,
+    devices: int = 1,
 ):
     """Shade the flagged entries of `flag` (n,): `rays` rays each, averaged.
 
@@ -548,8 +559,16 @@ def shade_sparse(
     n = flag.shape[0]
     per = max(1, min(block_rays // rays, n))
     blocks = -(-n // per)
+    blocks = -(-blocks // devices) * devices
     count = jnp.sum(flag)
     where = _compact(flag, blocks * per).reshape(blocks, per)
+    block = jnp.arange(blocks, dtype=jnp.int32)
+    if devices > 1:
+        # Device d runs blocks d, d + devices, ...: the flagged entries are
+        # packed to the front, so contiguous shares would leave all the work
+        # to the first device.
+        turn = np.arange(blocks).reshape(-1, devices).T.reshape(-1)
+        block, where = block[turn], where[turn]
 
     def one(args):
         b, p = args
@@ -564,7 +583,7 @@ def shade_sparse(
 
         return jax.lax.cond(b * per < count, run, skip, p)
 
-    values = jax.lax.map(jax.checkpoint(one), (jnp.arange(blocks, dtype=jnp.int32), where))
+    values = split_map(lambda a: jax.lax.map(jax.checkpoint(one), a), (block, where), devices)
     return jnp.stack([c.reshape(-1) for c in values], axis=-1), where.reshape(-1)
 
 
@@ -613,7 +632,9 @@ def _vertex_pixels(tri, cam, w: int, h: int):
     return col, row, front & (col >= 0) & (col < w) & (row >= 0) & (row < h)
 
 
-def _run_blocks(shade_block, tiles: Tiles, chunk: int, pixel_xy, chunks_per_block: int):
+def _run_blocks(
+    shade_block, tiles: Tiles, chunk: int, pixel_xy, chunks_per_block: int, devices: int = 1
+):
     """Run `shade_block` over the `tiles.n` rays of `tiles`, ray `r` through
     pixel position `pixel_xy(r)`.
 
@@ -630,14 +651,19 @@ def _run_blocks(shade_block, tiles: Tiles, chunk: int, pixel_xy, chunks_per_bloc
     n_chunks = -(-n // chunk)
     n_blocks = -(-n_chunks // chunks_per_block)
     k = -(-n_chunks // n_blocks)
+    k = -(-k // devices) * devices  # each device its share of a block's chunks
     per_chunk = -(-t // (n_blocks * k))  # tiles
     tile = jnp.minimum(jnp.arange(n_blocks * k * per_chunk, dtype=jnp.int32), t - 1)
     ray = tile[:, None] * tiles.per + jnp.arange(tiles.per, dtype=jnp.int32)
     ray = ray.reshape(n_blocks, k, per_chunk * tiles.per)
+
+    def block(r):
+        return split_map(lambda r: shade_block(pixel_xy(r)), r, devices)
+
     if n_blocks == 1:
-        rgb, hit, flag = shade_block(pixel_xy(ray[0]))
+        rgb, hit, flag = block(ray[0])
     else:
-        rgb, hit, flag = jax.lax.map(lambda r: shade_block(pixel_xy(r)), ray)
+        rgb, hit, flag = jax.lax.map(block, ray)
     rgb = jnp.stack([c.reshape(-1)[:n] for c in rgb], axis=-1)
     return rgb, jax.tree_util.tree_map(lambda a: a.reshape(-1)[:n], (hit, flag))
 

@@ -19,6 +19,7 @@ from spectralgrad.config.checks import check_params
 from spectralgrad.geometry.world import build_world
 from spectralgrad.passes.beams import beam_light, check_dark_bins
 from spectralgrad.passes.camera import camera_pass
+from spectralgrad.passes.devices import on_devices
 from spectralgrad.passes.lightmap import Lightmap, compute_lightmap
 from spectralgrad.passes.tiles import DEFAULT_TILING, Tiling
 from spectralgrad.spectra.direct import exact_fold
@@ -57,23 +58,36 @@ def _light(structure, data, params, world, folded) -> Lightmap:
 
 
 def lightmap_pass(structure, data, params) -> Lightmap:
-    """The lit textures of a scene, with the light beams deposit (pure)."""
-    world, folded = prepare(structure, data, params)
-    return _light(structure, data, params, world, folded)
+    """The lit textures of a scene, with the light beams deposit (pure; on
+    `structure.devices` devices, `devices.on_devices`)."""
+
+    def run(data, params):
+        world, folded = prepare(structure, data, params)
+        return _light(structure, data, params, world, folded)
+
+    return on_devices(run, structure.devices)(data, params)
 
 
 def camera_only(structure, data, params, lightmap: Lightmap, tiling: Tiling = DEFAULT_TILING):
     """The camera pass over given lit textures (pure; `tiling`: its work sizes,
     `tiles.Tiling`, which decide the compiled program and never the image)."""
-    world, folded = prepare(structure, data, params)
-    return camera_pass(structure, data, params, world, lightmap, folded, tiling)
+
+    def run(data, params, lightmap):
+        world, folded = prepare(structure, data, params)
+        return camera_pass(structure, data, params, world, lightmap, folded, tiling)
+
+    return on_devices(run, structure.devices)(data, params, lightmap)
 
 
 def render_image(structure, data, params):
     """The (H, W, 3) linear sRGB image of a scene (pure, differentiable)."""
-    world, folded = prepare(structure, data, params)
-    lightmap = _light(structure, data, params, world, folded)
-    return camera_pass(structure, data, params, world, lightmap, folded)
+
+    def run(data, params):
+        world, folded = prepare(structure, data, params)
+        lightmap = _light(structure, data, params, world, folded)
+        return camera_pass(structure, data, params, world, lightmap, folded)
+
+    return on_devices(run, structure.devices)(data, params)
 
 
 # The passes compiled per structure: `lightmap_jit(structure, data, params)`,

@@ -21,6 +21,7 @@ import jax.numpy as jnp
 
 from spectralgrad.geometry.world import World, shading_normal
 from spectralgrad.optics.lights import light_directions
+from spectralgrad.passes.devices import chunk_for, split_map
 from spectralgrad.passes.film import Film
 from spectralgrad.rays import raycast
 
@@ -117,23 +118,22 @@ def light_factors(
     return cos * fall * visibility, visibility
 
 
+def _point_on(tri, s, t):
+    """(R, 3) points at (s, t) on (R, 3, 3) triangles."""
+    return tri[:, 0] + s[:, None] * (tri[:, 1] - tri[:, 0]) + t[:, None] * (tri[:, 2] - tri[:, 0])
+
+
 def texel_positions(data, world: World):
     """World position of every texel centre, its triangle and its (s, t)."""
     idx = data["texel_tri"]
     st = data["texel_st"]
-    tri = world.tri[idx]
     s, t = st[:, 0], st[:, 1]
-    points = tri[:, 0] + s[:, None] * (tri[:, 1] - tri[:, 0]) + t[:, None] * (tri[:, 2] - tri[:, 0])
-    return idx, s, t, points
+    return idx, s, t, _point_on(world.tri[idx], s, t)
 
 
 def compute_lightmap(structure, data, params, world: World, folded) -> Lightmap:
-    """Light every texel (pure, jit-safe, chunked over texels)."""
-    idx, s, t, points = texel_positions(data, world)
-    normals = shading_normal(world, idx, s, t, structure.any_smooth)
-    if structure.any_two_sided:  # back-side texels face the other way
-        normals = jnp.where(data["texel_back"][:, None], -normals, normals)
-    material = data["tri_material"][idx]
+    """Light every texel (pure, jit-safe, chunked over texels; the texels split
+    across `structure.devices` devices, `devices.split_map`)."""
     n_lights = structure.light_count
 
     def chunk(args):
@@ -147,24 +147,42 @@ def compute_lightmap(structure, data, params, world: World, folded) -> Lightmap:
         xyz = xyz + jnp.einsum("rl,rlc->rc", factor, folded.diffuse[m])
         return xyz, vis
 
-    # Under `jax.grad` a chunk is recomputed in the reverse pass rather than
-    # keeping its shadow rays' intermediates (`jax.checkpoint`; the forward
-    # computation is unchanged).
-    xyz, vis = raycast.chunked_map(
-        jax.checkpoint(chunk), (idx, points, normals, material), structure.chunk
-    )
+    def texels(rows):
+        idx, st, back = rows
+        s, t = st[:, 0], st[:, 1]
+        points = _point_on(world.tri[idx], s, t)
+        normals = shading_normal(world, idx, s, t, structure.any_smooth)
+        if back is not None:  # back-side texels face the other way
+            normals = jnp.where(back[:, None], -normals, normals)
+        material = data["tri_material"][idx]
+        # Under `jax.grad` a chunk is recomputed in the reverse pass rather than
+        # keeping its shadow rays' intermediates (`jax.checkpoint`; the forward
+        # computation is unchanged).
+        xyz, vis = raycast.chunked_map(
+            jax.checkpoint(chunk),
+            (idx, points, normals, material),
+            chunk_for(idx.shape[0], structure.chunk, structure.devices),
+        )
+        if not structure.pixel_shadows:
+            return xyz, vis, None
+        dirs, _, fall = light_directions(structure, params, points)
+        return xyz, vis, jnp.maximum(jnp.einsum("rc,rlc->rl", normals, dirs), 0) * fall
+
+    back = data["texel_back"] if structure.any_two_sided else None
+    rows = (data["texel_tri"], data["texel_st"], back)
+    xyz, vis, unshadowed = split_map(texels, rows, structure.devices)
     if not structure.pixel_shadows:
         return Lightmap(xyz, vis)
-    dirs, _, fall = light_directions(structure, params, points)
-    unshadowed = jnp.maximum(jnp.einsum("rc,rlc->rl", normals, dirs), 0) * fall
-    return Lightmap(xyz, vis, unshadowed=unshadowed, near_edge=near_edge(data, vis))
+    return Lightmap(
+        xyz, vis, unshadowed=unshadowed, near_edge=near_edge(data, vis, structure.devices)
+    )
 
 
-def near_edge(data, visibility):
+def near_edge(data, visibility, devices: int = 1):
     """(X,) per bilinear cell, named by its first corner texel `(i, j)`: 1 where
     some light's visibility differs between two neighbouring texels of the
     4 x 4 block `i - 1 .. i + 2`, `j - 1 .. j + 2` of its triangle's grid (no
-    gradient), else 0.
+    gradient), else 0 (each device its share of the texels).
 
     What the camera pass's `render.pixel_shadows` rule reads, one tap at a
     ray's first texel corner: a shadow edge may cross the ray's cell, even as
@@ -174,25 +192,37 @@ def near_edge(data, visibility):
     """
     vis = jax.lax.stop_gradient(visibility)
     tri = data["texel_tri"]
-    rs, rt = data["res_s"][tri], data["res_t"][tri]
-    k = jnp.arange(tri.shape[0], dtype=jnp.int32)
     # A back-side texel's grid starts at its own base (two-sided surfaces).
     base = data["texel_base"] if "texel_base" in data else data["offset"][tri]
-    q = k - base
-    i, j = q % rs, q // rs
-    flag = jnp.zeros(tri.shape, bool)
-    for dj in (-1, 0, 1):
-        for di in (-1, 0, 1):
-            if (di, dj) == (0, 0):
-                continue
-            ok = (i + di >= 0) & (i + di < rs) & (j + dj >= 0) & (j + dj < rt)
-            other = vis[jnp.where(ok, k + dj * rs + di, k)]
-            flag = flag | (ok & jnp.any(other != vis, axis=-1))
-    # Over the cell's corners (i, j) .. (i + 1, j + 1), clamped into the grid.
-    cell = flag
-    for di, dj in ((1, 0), (0, 1), (1, 1)):
-        cell = (
-            cell
-            | flag[k + jnp.minimum(j + dj, rt - 1) * rs - j * rs + jnp.minimum(i + di, rs - 1) - i]
-        )
-    return cell.astype(visibility.dtype)
+
+    def grid(k):
+        t = tri[k]
+        rs, rt = data["res_s"][t], data["res_t"][t]
+        q = k - base[k]
+        return rs, rt, q % rs, q // rs
+
+    def differs(k):
+        rs, rt, i, j = grid(k)
+        mine = vis[k]
+        flag = jnp.zeros(k.shape, bool)
+        for dj in (-1, 0, 1):
+            for di in (-1, 0, 1):
+                if (di, dj) == (0, 0):
+                    continue
+                ok = (i + di >= 0) & (i + di < rs) & (j + dj >= 0) & (j + dj < rt)
+                other = vis[jnp.where(ok, k + dj * rs + di, k)]
+                flag = flag | (ok & jnp.any(other != mine, axis=-1))
+        return flag
+
+    def over_corners(k):
+        # Over the cell's corners (i, j) .. (i + 1, j + 1), clamped into the grid.
+        rs, rt, i, j = grid(k)
+        cell = flag[k]
+        for di, dj in ((1, 0), (0, 1), (1, 1)):
+            at = k + jnp.minimum(j + dj, rt - 1) * rs - j * rs + jnp.minimum(i + di, rs - 1) - i
+            cell = cell | flag[at]
+        return cell
+
+    k = jnp.arange(tri.shape[0], dtype=jnp.int32)
+    flag = split_map(differs, k, devices)
+    return split_map(over_corners, k, devices).astype(visibility.dtype)

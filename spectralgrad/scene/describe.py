@@ -180,6 +180,7 @@ def describe(scene: Scene) -> str:
         _lights_line(s),
         f"materials: {len(s.material_names)} ({', '.join(s.material_names)})",
         f"image: {s.width}x{s.height}, supersampling {s.supersampling}, {s.dtype}",
+        f"devices: {s.devices} (render.devices = {scene.config['render']['devices']})",
         _channels_line(scene),
         f"ray queries: {queries}",
         "passes:",

@@ -477,7 +477,29 @@ def _structure(cfg, params, data, objects, optics, spectra, grid_note, fine) -> 
         fine_grid=fine,
         object_two_sided=tuple(objects.two_sided),
         pixel_shadows_requested=r["pixel_shadows"],
+        devices=resolve_devices(r["devices"]),
     )
+
+
+def resolve_devices(value) -> int:
+    """`render.devices` as a count: "auto" is every device of JAX's default
+    backend (after `jax.distributed.initialize`, every process's)."""
+    available = jax.device_count()
+    if value == "auto":
+        return available
+    if value > available:
+        platform = jax.default_backend()
+        raise ConfigError(
+            "render.devices",
+            f"{available} {platform} device{'s' if available > 1 else ''} available"
+            + (
+                " (SPECTRALGRAD_CPU_DEVICES sets how many the command line shows)"
+                if platform == "cpu"
+                else ""
+            ),
+            value,
+        )
+    return int(value)
 
 
 def _finish(structure, data, params, cfg, base_dir, surfaces) -> Scene:

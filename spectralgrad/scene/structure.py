@@ -74,6 +74,9 @@ class Structure:
     object_two_sided: tuple[bool, ...] = ()
     # render.pixel_shadows (see `pixel_shadows`).
     pixel_shadows_requested: bool = False
+    # render.devices, resolved: the devices each pass splits its rays across
+    # (`passes.devices`).
+    devices: int = 1
 
     @property
     def light_count(self) -> int:

@@ -1,0 +1,181 @@
+"""Passes split across devices (`render.devices`) give the one-device image and
+gradient: in a child process whose CPU shows up as two devices (the count is
+fixed when JAX starts, so not in this process)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from tests.subprocesses import REPO
+
+pytestmark = pytest.mark.slow
+
+_PRELUDE = """
+import json, sys
+import jax
+jax.config.update("jax_num_cpu_devices", 2)
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp
+import numpy as np
+import spectralgrad as sg
+from experiments.render_all import scene_configs
+
+def pair(config, sets):
+    one = sg.load_scene(config, sets + [("render.devices", 1)])
+    two = sg.load_scene(config, sets + [("render.devices", 2)])
+    assert two.structure.devices == 2 and one.structure.devices == 1
+    return one, two
+
+def rel(a, b):
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    return float(np.max(np.abs(a - b)) / max(np.max(np.abs(a)), 1e-30))
+"""
+
+
+def _child(body: str) -> dict:
+    code = _PRELUDE + textwrap.dedent(body)
+    env = dict(os.environ, JAX_PLATFORMS="cpu", SPECTRALGRAD_XLA_CACHE="off")
+    done = subprocess.run(
+        [sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, env=env, timeout=900
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def test_every_shipped_config_renders_the_one_device_image():
+    out = _child(
+        """
+        errors = {}
+        for path in scene_configs():
+            sets = [("render.width", 96), ("render.height", 72)]
+            one, two = pair(str(path), sets)
+            errors[path.name] = rel(sg.render(one), sg.render(two))
+        # The room large enough for the camera's sparse loops (adaptive
+        # supersampling, pixel shadows), and at float64.
+        one, two = pair("configs/room.toml", [("render.width", 320), ("render.height", 240)])
+        assert two.structure.sparse_camera
+        errors["room 320x240"] = rel(sg.render(one), sg.render(two))
+        sets = [("render.width", 96), ("render.height", 72), ("render.precision", "float64")]
+        for config in ("configs/room.toml", "configs/prism.toml"):
+            one, two = pair(config, sets)
+            errors[config + " float64"] = rel(sg.render(one), sg.render(two))
+        print(json.dumps(errors))
+        """
+    )
+    assert len(out) >= 10 + 3
+    # float32: a split pass compiles to other loop shapes, whose vectorised
+    # arithmetic rounds a few ulps otherwise (fluorescence.toml measured
+    # 1.19e-6 of its brightest pixel, 2026-12-18); float64: 1e-12.
+    for name, error in out.items():
+        limit = 1e-12 if "float64" in name else 2e-6
+        assert error <= limit, (name, error)
+
+
+def test_gradients_equal_the_one_device_gradients():
+    out = _child(
+        """
+        errors = {}
+        sets = [("render.width", 48), ("render.height", 36), ("render.precision", "float64")]
+        cases = {
+            "room": ("configs/room.toml", ("materials", "floor", "diffuse"),
+                     ("lights", "lamp", "intensity")),
+            "prism": ("configs/prism.toml", ("materials", "glass", "index_coefficient"),
+                      ("beams", "sun", "power")),
+        }
+        for name, (config, material, light) in cases.items():
+            one, two = pair(config, sets)
+            grads = []
+            for scene in (one, two):
+                render = sg.make_renderer(scene)
+                loss = lambda p: jnp.mean(render(p) ** 2)
+                grads.append(jax.grad(loss)(scene.params))
+            for path in (material, light):
+                a, b = grads[0], grads[1]
+                for key in path:
+                    a, b = a[key], b[key]
+                assert float(np.max(np.abs(np.asarray(a)))) > 0, (name, path)
+                errors[name + " " + ".".join(path)] = rel(a, b)
+        print(json.dumps(errors))
+        """
+    )
+    assert len(out) == 4
+    for name, error in out.items():
+        assert error <= 1e-10, (name, error)
+
+
+def test_rays_are_split_and_uneven_shares_are_padded():
+    """An image whose chunks (21 of 4,096 rays in two blocks) do not divide
+    evenly between two devices; the compiled passes gather their shares, and
+    the image lives on both devices."""
+    out = _child(
+        """
+        from spectralgrad.passes import compose
+        sets = [("render.width", 330), ("render.height", 250), ("render.chunk", 4096)]
+        one, two = pair("configs/room.toml", sets)
+        a, b = sg.render(one), sg.render(two)
+        lit = sg.light_scene(two)
+        s, d, p = two.structure, two.data, two.params
+        hlo = {
+            "camera": compose.camera_jit.lower(s, d, p, lit).compile().as_text(),
+            "lightmap": compose.lightmap_jit.lower(s, d, p).compile().as_text(),
+        }
+        print(json.dumps({
+            "error": rel(a, b),
+            "devices": len(b.sharding.device_set),
+            "gathers": {k: v.count("all-gather") for k, v in hlo.items()},
+        }))
+        """
+    )
+    assert out["error"] <= 1e-6
+    assert out["devices"] == 2
+    assert all(count > 0 for count in out["gathers"].values()), out["gathers"]
+
+
+def test_render_devices_is_checked():
+    from spectralgrad.errors import ConfigError
+    from spectralgrad.scene.load import load_scene
+
+    with pytest.raises(ConfigError, match=r"render\.devices: .*available"):
+        load_scene("configs/room.toml", [("render.devices", 4096)])
+    with pytest.raises(
+        ConfigError, match=r'render\.devices: expected a positive integer or "auto"'
+    ):
+        load_scene("configs/room.toml", [("render.devices", "all")])
+    with pytest.raises(ConfigError, match=r"render\.devices: must be >= 1"):
+        load_scene("configs/room.toml", [("render.devices", 0)])
+
+
+def test_cpu_device_count_from_the_environment(monkeypatch):
+    from spectralgrad.cli import devices
+    from spectralgrad.errors import ConfigError
+
+    monkeypatch.setenv(devices.VARIABLE, "3")
+    assert devices.cpu_devices() == 3
+    monkeypatch.setenv(devices.VARIABLE, "0")
+    with pytest.raises(ConfigError, match="SPECTRALGRAD_CPU_DEVICES: expected a positive integer"):
+        devices.cpu_devices()
+    monkeypatch.delenv(devices.VARIABLE)
+    assert devices.cpu_devices() == len(os.sched_getaffinity(0))
+
+
+def test_info_says_how_many_devices():
+    from tests.subprocesses import run_cli
+
+    env_count = {"SPECTRALGRAD_CPU_DEVICES": "2"}
+    done = subprocess.run(
+        [sys.executable, "-m", "spectralgrad.cli.main", "info", "configs/room.toml"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        env=dict(os.environ, JAX_PLATFORMS="cpu", **env_count),
+    )
+    assert done.returncode == 0, done.stderr
+    assert "devices: 2 (render.devices = auto)" in done.stdout
+    done = run_cli("info", "configs/room.toml", "--set", "render.devices=1")
+    assert "devices: 1 (render.devices = 1)" in done.stdout
