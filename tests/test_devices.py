@@ -99,6 +99,8 @@ def test_gradients_equal_the_one_device_gradients():
                 a, b = grads[0], grads[1]
                 for key in path:
                     a, b = a[key], b[key]
+                a, b = (jnp.concatenate([jnp.ravel(x) for x in jax.tree_util.tree_leaves(t)])
+                        for t in (a, b))
                 assert float(np.max(np.abs(np.asarray(a)))) > 0, (name, path)
                 errors[name + " " + ".".join(path)] = rel(a, b)
         print(json.dumps(errors))

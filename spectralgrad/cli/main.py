@@ -18,7 +18,7 @@ import argparse
 import os
 import sys
 
-from spectralgrad.cli import interrupt
+from spectralgrad.cli import distributed, interrupt
 from spectralgrad.errors import ConfigError
 
 __all__ = ["main"]
@@ -68,6 +68,7 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="write per-bin spectral radiance to .exr or .npy (sets output.spectral)",
     )
+    distributed.add_arguments(r)
     i = sub.add_parser("info", help="print a scene's structure and which passes run")
     common(i)
     size(i)
@@ -118,6 +119,10 @@ def _overrides(args) -> list:
 
 
 def _render(args) -> int:
+    import dataclasses
+
+    import jax
+
     from spectralgrad.cli.progress import Progress
     from spectralgrad.io import images as io
     from spectralgrad.passes.compose import render
@@ -125,24 +130,28 @@ def _render(args) -> int:
     from spectralgrad.scene.diagnostics import check_scene
     from spectralgrad.scene.load import load_scene
 
-    progress = Progress(args.quiet)
+    writer = distributed.writes_output()
+    progress = Progress(args.quiet or not writer)
     overrides = _overrides(args)
+    check = io.check_spectral_path if args.spectral else io.check_output_path
+    out = check(args.output) if writer else None
     if args.spectral:
-        out = io.check_spectral_path(args.output)
         overrides.append(("output.spectral", True))
-    else:
-        out = io.check_output_path(args.output)
     with progress.step(f"loading {args.config}"):
         scene = load_scene(args.config, overrides)
         check_memory(scene.structure)
     spectral = scene.config["output"]["spectral"]
-    if spectral:
+    if spectral and writer:
         io.check_spectral_path(out)
     with progress.step("checking for light lost silently"):
-        check_scene(scene)
+        # On this process's own devices: its results are read here.
+        local = dataclasses.replace(scene.structure, devices=1)
+        check_scene(scene.with_structure(local) if jax.process_count() > 1 else scene)
     with progress.step("rendering (compiles on first use)"):
-        image = render(scene)
+        image = distributed.local_copy(render(scene))
         image.block_until_ready()
+    if not writer:
+        return 0
     interrupt.hold()  # from here an interrupt stops the write at its last check
     with progress.step(f"writing {out}"):
         if spectral:
@@ -243,6 +252,7 @@ def _run(args) -> int:
     warnings.showwarning = show_one_line  # a SceneWarning is one line on stderr
     try:
         show_cpu_devices()
+        distributed.join(args)
         enable_compilation_cache()
         if args.command == "render":
             return _render(args)
