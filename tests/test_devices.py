@@ -181,3 +181,27 @@ def test_info_says_how_many_devices():
     assert "devices: 2 (render.devices = auto)" in done.stdout
     done = run_cli("info", "configs/room.toml", "--set", "render.devices=1")
     assert "devices: 1 (render.devices = 1)" in done.stdout
+
+
+def test_the_viewer_renders_on_two_devices():
+    """The viewer's frames (`view` runs on every device the command line shows)
+    are what `render` gives, after a slider change too."""
+    out = _child(
+        """
+        from spectralgrad.viewer.server import Tab, Viewer, initial_camera
+        sets = [("render.width", 64), ("render.height", 48), ("beams.sun.rays", 32)]
+        scene = sg.load_scene("configs/prism.toml", sets)
+        viewer = Viewer(scene)
+        viewer.warm_up()
+        tab = Tab(viewer)
+        tab.worker.state["camera"] = initial_camera(scene, 16 / 9)
+        tab.set_value("materials.glass.index_coefficient", None, 0.8)
+        tab.worker.state.update(tab.slot.take(0).values)
+        tab.frame(tab.worker.state, True)
+        ref = np.asarray(sg.render(scene, tab.last.params))
+        c = tab.last.crop
+        crop = ref[c.y0 : c.y0 + c.height, c.x0 : c.x0 + c.width]
+        print(json.dumps({"devices": scene.structure.devices, "error": rel(crop, tab.last.linear)}))
+        """
+    )
+    assert out == {"devices": 2, "error": 0.0}
