@@ -550,7 +550,8 @@ def shade_sparse(
     The flagged indices are packed to the front (`_compact`) and shaded in
     blocks of `block_rays // rays` entries (`Tiling.sparse_block_rays`), each block under a
     `lax.cond` that skips it once they are used up. `positions(p)` gives the
-    (entries, rays) pixel positions of the rays of entries `p`.
+    (entries, rays) pixel positions of the rays of entries `p`. With
+    `devices`, each device runs every `devices`-th block (`devices.split_map`).
 
     **Returns:** `(values, where)`: (B * per, 3) linear sRGB and the entries
     they belong to (`n`, out of range, for padding: scatter them with
@@ -639,9 +640,10 @@ def _run_blocks(
     pixel position `pixel_xy(r)`.
 
     Rays go in `n_blocks` blocks of `k` equal chunks of whole tiles (the last
-    padded with copies of the last tile). Within a block every loop takes and
-    gives (k, size) arrays, so nothing is copied between them; blocks bound the
-    memory those arrays take.
+    padded with copies of the last tile); with `devices`, `k` is a multiple of
+    it and each device runs `k / devices` chunks of a block (`devices.split_map`).
+    Within a block every loop takes and gives (k, size) arrays, so nothing is
+    copied between them; blocks bound the memory those arrays take.
 
     **Returns:** `(rgb, (hit, flag))`: (n, 3) linear sRGB, the (n,)
     `raycast.Hit` and the (n,) shadow-edge flags (None without
