@@ -1,7 +1,7 @@
 """The `spectralgrad` command.
 
     spectralgrad render CONFIG -o OUT [--set KEY=VALUE ...] [--width W] [--height H] [--spectral]
-                               [--quiet]
+                               [--quiet] [--coordinator HOST:PORT --num-processes N --process-id I]
     spectralgrad info CONFIG [--set KEY=VALUE ...] [--width W] [--height H]
     spectralgrad trace CONFIG -o paths.json [--set KEY=VALUE ...]
     spectralgrad aim CONFIG --beam NAME --object PRISM [--wavelength NM]
