@@ -1,4 +1,5 @@
-"""`spectralgrad fit`: run a fit config, show progress, checkpoint, write the report.
+"""`spectralgrad fit`: run a fit config, show progress, checkpoint, write the report;
+with `--starts N`, N starts spread over the devices (`fit.starts`).
 
 Kept apart from `cli.py` so that the command's parser stays one small table.
 """
@@ -11,12 +12,16 @@ import sys
 import time
 from typing import TYPE_CHECKING
 
+import jax
+
 from spectralgrad.cli import interrupt
 from spectralgrad.cli.progress import Progress
 from spectralgrad.errors import ConfigError
 from spectralgrad.fit.config import load_fit_config
+from spectralgrad.fit.layout import fmt
 from spectralgrad.fit.report import write_json, write_report
 from spectralgrad.fit.spec import SOLVERS
+from spectralgrad.fit.starts import StartRun, best_start, draw_starts, run_starts, spread
 from spectralgrad.io import images as io
 
 if TYPE_CHECKING:
@@ -135,6 +140,12 @@ def _short(v) -> str:
 def run_fit(args, overrides) -> int:
     """The `fit` command (see `cli.py`)."""
     progress = Progress(args.quiet)
+    count = getattr(args, "starts", 1)
+    if not isinstance(count, int) or count < 1:
+        raise ConfigError("--starts", "expected a positive integer", count)
+    seed = getattr(args, "seed", 0)
+    if not isinstance(seed, int) or seed < 0:
+        raise ConfigError("--seed", "expected a non-negative integer", seed)
     out = _check_output_dir(args.output)
     with progress.step(f"loading {args.config}"):
         spec = load_fit_config(args.config, overrides)
@@ -147,6 +158,9 @@ def run_fit(args, overrides) -> int:
         if args.max_steps < 1:
             raise ConfigError("--max-steps", "expected a positive integer", args.max_steps)
         kw["max_steps"] = args.max_steps
+    if count > 1:
+        initials = draw_starts(spec, count, seed, "--starts")
+        return _run_starts(args, spec, kw, progress, out, initials)
     created = _make_output_dir(out)
     reporter = _Reporter(progress, out, spec, kw.get("max_steps", spec.max_steps))
     try:
@@ -170,5 +184,120 @@ def run_fit(args, overrides) -> int:
         return 130
     if not result.converged:
         print(f"spectralgrad: the fit did not converge: {result.message}", file=sys.stderr)
+        return 3
+    return 0
+
+
+def _start_line(run: StartRun) -> str:
+    r = run.result
+    status = "converged" if r.converged else f"did not converge ({r.result})"
+    if r.interrupted:
+        status = "interrupted"
+    return (
+        f"start {run.index} on {run.device}: {status}; {r.steps} steps, "
+        f"loss {r.loss:.3e}, {r.wall_time:.1f} s"
+    )
+
+
+def _checkpoints(out: pathlib.Path, spec, max_steps):
+    """Per start, the checkpoint writer of `DIR/start_K/result.json` (made on
+    its first write, in the start's worker thread)."""
+
+    def make(i):
+        folder = out / f"start_{i}"
+        reporter = _Reporter(Progress(quiet=True), folder, spec, max_steps)
+
+        def write(info):
+            folder.mkdir(exist_ok=True)
+            reporter(info)
+
+        return write
+
+    return make
+
+
+def _starts_json(batch, best, seed) -> dict:
+    runs = []
+    for run in batch.runs:
+        r = run.result
+        entry = {"start": run.index, "device": run.device}
+        if r is None:
+            entry["status"] = "not started"
+        else:
+            entry.update(
+                status="interrupted" if r.interrupted else "done",
+                converged=r.converged,
+                result=r.result,
+                loss=fmt(r.loss),
+                steps=r.steps,
+                initial=r.initial,
+                values=r.values,
+                wall_time=r.wall_time,
+            )
+        runs.append(entry)
+    return {
+        "starts": len(batch.runs),
+        "seed": seed,
+        "devices": batch.devices,
+        "best": best.index if best is not None else None,
+        "converged": sum(1 for r in batch.runs if r.result is not None and r.result.converged),
+        "interrupted": batch.interrupted,
+        "wall_time": batch.wall_time,
+        "spread": spread(batch.runs),
+        "runs": runs,
+    }
+
+
+def _run_starts(args, spec, kw, progress, out, initials) -> int:
+    """`fit --starts N`: every start in `DIR/start_K/`, the best in `DIR`,
+    and `DIR/starts.json`."""
+    _make_output_dir(out)
+    written: set[int] = set()
+
+    def write(run: StartRun) -> None:
+        write_report(run.result, out / f"start_{run.index}")
+        written.add(run.index)
+        if not args.quiet:
+            print(_start_line(run), flush=True)
+
+    count = len(initials)
+    devices = jax.devices()
+    if not args.quiet:
+        used = min(len(devices), count)
+        print(f"{count} starts on {used} device{'s' if used > 1 else ''}", flush=True)
+    batch = run_starts(
+        spec,
+        initials,
+        devices,
+        overrides=lambda i: kw,
+        callback=_checkpoints(out, spec, kw.get("max_steps", spec.max_steps)),
+        on_done=write,
+        stop_requested=interrupt.requested,
+    )
+    interrupted = interrupt.acknowledge() or batch.interrupted
+    best = best_start(batch.runs)
+    with progress.step(f"writing {out}"):
+        for run in batch.runs:
+            if run.result is not None and run.index not in written:
+                write_report(run.result, out / f"start_{run.index}")
+        if best is not None:
+            write_report(best.result, out)
+        write_json(out / "starts.json", _starts_json(batch, best, args.seed))
+    if not args.quiet:
+        if best is not None:
+            print(f"best: start {best.index}")
+            print(summary(best.result))
+        for name, s in spread(batch.runs).items():
+            print(
+                f"{name}: min {_short(s['min'])}, median {_short(s['median'])}, "
+                f"max {_short(s['max'])} over {s['count']} converged starts"
+            )
+        print(f"{count} starts in {batch.wall_time:.1f} s on {', '.join(batch.devices)}")
+    if interrupted:
+        print(f"spectralgrad: interrupted; wrote the starts so far to {out}", file=sys.stderr)
+        return 130
+    if best is None or not best.result.converged:
+        why = best.result.message if best is not None else "no start finished"
+        print(f"spectralgrad: the best start did not converge: {why}", file=sys.stderr)
         return 3
     return 0

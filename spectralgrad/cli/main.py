@@ -6,6 +6,7 @@
     spectralgrad trace CONFIG -o paths.json [--set KEY=VALUE ...]
     spectralgrad aim CONFIG --beam NAME --object PRISM [--wavelength NM]
     spectralgrad fit FIT_CONFIG -o DIR [--set KEY=VALUE ...] [--solver NAME] [--max-steps N]
+                               [--starts N] [--seed S]
     spectralgrad view CONFIG [--set KEY=VALUE ...] [--host 127.0.0.1] [--port 8080]
 
 Every problem with the input prints one line naming the key or file and the
@@ -91,6 +92,15 @@ def _parser() -> argparse.ArgumentParser:
     f.add_argument("-o", "--output", required=True, help="output directory (result.json, fit.png)")
     f.add_argument("--solver", help="override the fit config's solver.name")
     f.add_argument("--max-steps", type=int, help="override the fit config's solver.max_steps")
+    f.add_argument(
+        "--starts",
+        type=int,
+        default=1,
+        help="fit from N starts spread over the devices: the config's initial values, then "
+        "N-1 drawn uniformly within the bounds; writes DIR/start_K/ for each, starts.json, "
+        "and the best start's result.json and fit.png (default 1)",
+    )
+    f.add_argument("--seed", type=int, default=0, help="seed of the random starts (default 0)")
     v = sub.add_parser("view", help="serve the scene to a browser: orbit, zoom, parameter panel")
     common(v)
     v.add_argument(
