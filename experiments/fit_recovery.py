@@ -9,9 +9,15 @@ bound must be finite), fits, and counts as a success when the solver converged
 and every parameter is within its `tolerance` of the truth. Prints one line per
 run, then per stage list: the success rate, the median and worst error of each
 parameter over the successes (absolute, and relative to the truth), and the
-times (the first fit includes compilation; the others reuse it). `--json FILE`
-also writes the numbers. With noise (`--noise`, or the config's `[noise]`),
+times (the first fit on each device includes compilation; the others reuse
+it) and the batch's wall time. `--json FILE` also writes the numbers. With noise (`--noise`, or the config's `[noise]`),
 start i gets a fresh draw, seeded `seed + i`.
+
+Devices: the starts are spread over every device (`--devices auto`, the
+default; the CPU shows as one device per core, or `SPECTRALGRAD_CPU_DEVICES`,
+as on the command line), each device running its own starts one at a time,
+each start's scenes rendering on its one device (`spectralgrad.fit.starts`);
+`--devices 1` runs them all on one device, one after another.
 
 Targets rendered otherwise than the fit: `--target-set KEY=VALUE` (repeatable)
 loads the targets' scenes with these overrides too (over `--set` and the fit
@@ -41,13 +47,16 @@ import statistics
 import sys
 import time
 
+import jax
 import numpy as np
 
+from spectralgrad.cli.devices import show_cpu_devices
 from spectralgrad.config.paths import parse_assignment
 from spectralgrad.errors import ConfigError
 from spectralgrad.fit import spec as fitting
 from spectralgrad.fit.config import load_fit_config
 from spectralgrad.fit.layout import resolve_free, set_free
+from spectralgrad.fit.starts import random_initial, run_starts
 
 
 def parse_stages(text: str) -> list[fitting.Stage]:
@@ -67,24 +76,7 @@ def parse_stages(text: str) -> list[fitting.Stage]:
 
 def draw_initial(spec: fitting.FitSpec, rng) -> dict[str, object]:
     """Uniform initial values inside every free parameter's bounds."""
-    layout = resolve_free(spec.free, [t.scene or spec.scene for t in spec.targets])
-    if not (np.all(np.isfinite(layout.low)) and np.all(np.isfinite(layout.high))):
-        bad = [
-            s.name
-            for s in layout.slots
-            if not np.all(np.isfinite(layout.low[s.offset : s.offset + s.size]))
-            or not np.all(np.isfinite(layout.high[s.offset : s.offset + s.size]))
-        ]
-        raise ConfigError(f"free parameter {bad[0]}", "needs finite bounds to draw starts from")
-    # Stay a hair inside: a start exactly on a bound is not allowed.
-    margin = 1e-6 * (layout.high - layout.low)
-    x = rng.uniform(layout.low + margin, layout.high - margin)
-    return {
-        s.name: x[s.offset : s.offset + s.size].reshape(s.shape).tolist()
-        if s.shape
-        else float(x[s.offset])
-        for s in layout.slots
-    }
+    return random_initial(spec, rng, "random starts")
 
 
 def draw_truth(spec: fitting.FitSpec, seed: int) -> dict[str, object]:
@@ -141,48 +133,71 @@ def rendered_targets(fit_spec: fitting.FitSpec, target_spec: fitting.FitSpec) ->
     return dataclasses.replace(fit_spec, targets=targets)
 
 
-def run(spec, n, seed, stages, solver, verbose=True):
+def run(spec, n, seed, stages, solver, verbose=True, devices=None):
+    """`n` fits from random starts, spread over `devices` (default: JAX's
+    default device), one result dict per start, in order."""
     rng = np.random.default_rng(seed)
-    runs = []
-    for i in range(n):
-        init = draw_initial(spec, rng)
-        kw = {"stages": stages} if stages is not None else {}
+    initials = [draw_initial(spec, rng) for _ in range(n)]
+
+    def overrides(i):
+        kw = {"uncertainty": False}
+        if stages is not None:
+            kw["stages"] = stages
         if solver:
             kw["solver"] = solver
         if spec.noise is not None:
             # A fresh noise draw per start: one fixed draw would bias every run alike.
             kw["noise"] = dataclasses.replace(spec.noise, seed=spec.noise.seed + i)
-        res = spec.with_initial(init).run(uncertainty=False, **kw)
+        return kw
+
+    def line(start):
+        res = start.result
+        err = {k: np.abs(np.asarray(v, np.float64)) for k, v in res.error.items()}
+        ok = res.converged and res.within_tolerance
+        errs = "  ".join(f"{_name(k)} {_num(v)}" for k, v in err.items())
+        print(
+            f"  run {start.index + 1:3d}: {'ok  ' if ok else 'FAIL'} {res.steps:4d} steps "
+            f"{res.wall_time:7.2f} s  loss {res.loss:.2e}  |error| {errs}"
+            + (f"  [{start.device}]" if devices is not None and len(devices) > 1 else "")
+            + ("" if res.converged else f"  ({res.result})"),
+            flush=True,
+        )
+
+    devices = list(devices) if devices is not None else [jax.devices()[0]]
+    batch = run_starts(
+        spec, initials, devices, overrides=overrides, on_done=line if verbose else None
+    )
+    if batch.interrupted:
+        raise KeyboardInterrupt
+    first = {}  # the first start each device ran: it compiled the device's programs
+    for start in batch.runs:
+        first.setdefault(start.device, start.index)
+    runs = []
+    for start in batch.runs:
+        res = start.result
         signed = {k: np.asarray(v, np.float64) for k, v in res.error.items()}
         err = {k: np.abs(v) for k, v in signed.items()}
         rel = {
             k: err[k] / np.maximum(np.abs(np.asarray(res.truth[k], np.float64)), 1e-300)
             for k in err
         }
-        ok = res.converged and res.within_tolerance
         runs.append(
             {
-                "initial": init,
+                "initial": start.initial,
                 "values": res.values,
                 "error": {k: v.tolist() for k, v in err.items()},
                 "relative_error": {k: v.tolist() for k, v in rel.items()},
                 "signed_error": {k: v.tolist() for k, v in signed.items()},
                 "converged": res.converged,
-                "success": ok,
+                "success": res.converged and res.within_tolerance,
                 "steps": res.steps,
                 "loss": res.loss,
                 "time": res.wall_time,
                 "result": res.result,
+                "device": start.device,
+                "compiled": first[start.device] == start.index,
             }
         )
-        if verbose:
-            errs = "  ".join(f"{_name(k)} {_num(v)}" for k, v in err.items())
-            print(
-                f"  run {i + 1:3d}: {'ok  ' if ok else 'FAIL'} {res.steps:4d} steps "
-                f"{res.wall_time:7.2f} s  loss {res.loss:.2e}  |error| {errs}"
-                + ("" if res.converged else f"  ({res.result})"),
-                flush=True,
-            )
     return runs
 
 
@@ -198,15 +213,17 @@ def _num(v) -> str:
 def report(label, runs, parameters) -> dict:
     n = len(runs)
     good = [r for r in runs if r["success"]]
-    times = [r["time"] for r in runs]
+    # The first start on each device compiled its programs; the others reuse them.
+    first = [r["time"] for r in runs if r.get("compiled", r is runs[0])]
+    times = [r["time"] for r in runs if not r.get("compiled", r is runs[0])]
     out = {
         "stages": label,
         "runs": n,
         "successes": len(good),
         "success_rate": len(good) / n if n else math.nan,
-        "first_time": times[0] if times else math.nan,
-        "median_time": statistics.median(times[1:]) if n > 1 else math.nan,
-        "max_time": max(times[1:]) if n > 1 else math.nan,
+        "first_time": max(first) if first else math.nan,
+        "median_time": statistics.median(times) if times else math.nan,
+        "max_time": max(times) if times else math.nan,
         "median_steps": statistics.median(r["steps"] for r in runs) if runs else math.nan,
         "errors": {},
     }
@@ -275,6 +292,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--truth-seed", type=int, help="draw the truths within the middle half of the bounds"
     )
+    p.add_argument(
+        "--devices",
+        default="auto",
+        help="auto: spread the starts over every device, each device its own starts "
+        "(the CPU shows as one device per core, as on the command line); 1: one device",
+    )
     p.add_argument("--quiet", action="store_true", help="no line per run")
     p.add_argument("--json", help="also write the numbers to this file")
     return p
@@ -315,9 +338,18 @@ def _spec(args):
     return spec
 
 
+def _devices(text: str) -> list:
+    if text not in ("auto", "1"):
+        raise ConfigError("--devices", "expected auto or 1", text)
+    devices = jax.devices()
+    return devices if text == "auto" else devices[:1]
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     try:
+        show_cpu_devices()  # before JAX starts, as the command line does
+        devices = _devices(args.devices)
         spec = _spec(args)
         lists = [(s, parse_stages(s)) for s in args.stages] if args.stages else [(None, None)]
         parameters = [f.path for f in spec.free]
@@ -326,16 +358,20 @@ def main(argv=None) -> int:
             f"{args.config}: {len(spec.targets)} targets at {s.width}x{s.height}, "
             f"{s.grid.bins} bins, {s.dtype}, direct light {s.direct_light}; "
             f"solver {args.solver or spec.solver}; "
-            f"{args.n} random starts (seed {args.seed})"
+            f"{args.n} random starts (seed {args.seed}) on {len(devices)} "
+            f"device{'s' if len(devices) > 1 else ''}"
             + (f"; noise {args.noise:g}" if args.noise else "")
         )
         summaries = []
         for text, stages in lists:
             label = text or ",".join(st.label() for st in spec.stages)
             t0 = time.perf_counter()
-            runs = run(spec, args.n, args.seed, stages, args.solver, not args.quiet)
+            runs = run(spec, args.n, args.seed, stages, args.solver, not args.quiet, devices)
+            wall = time.perf_counter() - t0
             out = report(label, runs, parameters)
-            out["wall_time"] = time.perf_counter() - t0
+            out["wall_time"] = wall
+            out["devices"] = len(devices)
+            print(f"  batch: {args.n} starts on {len(devices)} device(s) in {wall:.2f} s")
             out["runs_detail"] = runs
             summaries.append(out)
     except ConfigError as e:
