@@ -48,6 +48,7 @@ SLOW_MODULES = frozenset(
         "test_fit_dispersion.py",
         "test_fit_fluorescence.py",
         "test_fit_spectral.py",
+        "test_fit_starts.py",
         "test_fluorescence.py",
         "test_front_door.py",
         "test_fuzz.py",
