@@ -9,5 +9,6 @@
 - `steps`: optimistix solvers one compiled step at a time;
 - `solve`: `fit`, the loop that runs the stages (`run_stage`);
 - `uncertainty`: the Gauss-Newton standard errors;
+- `starts`: a fit from several starts, spread over the devices;
 - `result`, `report`: `FitResult`, `result.json` and `fit.png`.
 """
