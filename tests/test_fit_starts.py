@@ -167,12 +167,13 @@ def recorded(*args):  # the device of every step's result, per worker thread
 steps.step_state = recorded
 compiles = []
 jax.monitoring.register_event_duration_secs_listener(
-    lambda name, secs, **kw: compiles.append(name)
+    lambda name, secs, fun_name="", **kw: compiles.append(fun_name)
     if name == "/jax/core/compile/backend_compile_duration" else None
 )
 kw = {"overrides": lambda i: {"uncertainty": False}}
 batch = starts.run_starts(spec, initials, jax.devices(), **kw)
 first = len(compiles)
+step_compiles = sum("step_state" in name for name in compiles)
 again = starts.run_starts(spec, initials, jax.devices(), **kw)  # every program compiled
 second = len(compiles) - first
 steps.step_state = step
@@ -187,6 +188,7 @@ for run, init in zip(batch.runs, initials):
     })
 print(json.dumps({
     "runs": runs, "devices": batch.devices, "second": second, "first": first,
+    "step_compiles": step_compiles,
     "where": {k: sorted(v) for k, v in where.items()},
     "render_devices": starts.on_device(spec, jax.devices()[1]).scene.structure.devices,
     "full_devices": spec.scene.structure.devices,
@@ -208,7 +210,9 @@ def test_a_batch_on_two_devices_gives_each_start_its_one_device_result():
     assert {run["device"] for run in out["runs"]} == {"cpu:0", "cpu:1"}
     # Inside a batch a scene renders on its one device (loaded: on both).
     assert out["render_devices"] == 1 and out["full_devices"] == 2
-    # Compiled once per device: a second batch of the same starts compiles nothing.
+    # Compiled once per device (the step: once on each), not per start: a
+    # second batch of the same starts compiles nothing.
+    assert out["step_compiles"] == 2, out["step_compiles"]
     assert out["first"] > 0 and out["second"] == 0
     for run in out["runs"]:
         assert run["converged"]

@@ -9,7 +9,7 @@ fits at once, one on each core.
 
 Inside a batch every scene renders on its one device (`render.devices = 1`;
 split across all devices, each start's render would wait for the others') and
-its arrays live there (`jax.device_put`). The compiled steps are cached per
+its arrays live there (uncommitted, as the loader makes them). The compiled steps are cached per
 device: the first start on a device compiles them, the device's later starts
 reuse them.
 
@@ -31,6 +31,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from spectralgrad.errors import ConfigError
@@ -113,6 +114,14 @@ def draw_starts(spec: FitSpec, count: int, seed: int = 0, where: str = "starts")
     return [{}] + [random_initial(spec, rng, where) for _ in range(count - 1)]
 
 
+def _uncommitted(tree, device):
+    """The arrays of `tree` copied to `device`, uncommitted (as the loader
+    makes them): `jax.device_put` would commit them, and a step whose inputs
+    are committed is another compile than its first step, whose point is not."""
+    with jax.default_device(device):
+        return jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a)), tree)
+
+
 def on_device(spec: FitSpec, device) -> FitSpec:
     """The spec with every scene rendering on one device (`render.devices = 1`)
     and its arrays on `device`."""
@@ -125,8 +134,8 @@ def on_device(spec: FitSpec, device) -> FitSpec:
             one = dataclasses.replace(scene.structure, devices=1)
             moved[id(scene)] = Scene(
                 one,
-                jax.device_put(scene.data, device),
-                jax.device_put(scene.params, device),
+                _uncommitted(scene.data, device),
+                _uncommitted(scene.params, device),
                 scene.config,
                 scene.base_dir,
                 scene.surface_names,
