@@ -10,8 +10,9 @@ and every parameter is within its `tolerance` of the truth. Prints one line per
 run, then per stage list: the success rate, the median and worst error of each
 parameter over the successes (absolute, and relative to the truth), and the
 times (the first fit on each device includes compilation; the others reuse
-it) and the batch's wall time. `--json FILE` also writes the numbers. With noise (`--noise`, or the config's `[noise]`),
-start i gets a fresh draw, seeded `seed + i`.
+it) and the batch's wall time. `--json FILE` also writes the numbers. With
+noise (`--noise`, or the config's `[noise]`), start i gets a fresh draw,
+seeded `seed + i`.
 
 Devices: the starts are spread over every device (`--devices auto`, the
 default; the CPU shows as one device per core, or `SPECTRALGRAD_CPU_DEVICES`,

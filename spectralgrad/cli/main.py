@@ -96,11 +96,14 @@ def _parser() -> argparse.ArgumentParser:
         "--starts",
         type=int,
         default=1,
+        metavar="N",
         help="fit from N starts spread over the devices: the config's initial values, then "
         "N-1 drawn uniformly within the bounds; writes DIR/start_K/ for each, starts.json, "
         "and the best start's result.json and fit.png (default 1)",
     )
-    f.add_argument("--seed", type=int, default=0, help="seed of the random starts (default 0)")
+    f.add_argument(
+        "--seed", type=int, default=0, metavar="S", help="seed of the random starts (default 0)"
+    )
     v = sub.add_parser("view", help="serve the scene to a browser: orbit, zoom, parameter panel")
     common(v)
     v.add_argument(
