@@ -18,7 +18,10 @@ Devices: the starts are spread over every device (`--devices auto`, the
 default; the CPU shows as one device per core, or `SPECTRALGRAD_CPU_DEVICES`,
 as on the command line), each device running its own starts one at a time,
 each start's scenes rendering on its one device (`spectralgrad.fit.starts`);
-`--devices 1` runs them all on one device, one after another.
+`--devices 1` runs them all on one device, one after another. On 2 CPU cores
+shown as two devices, `--devices 1` measured the faster of the two (each
+device compiles the fit, and one fit already keeps both cores busy:
+docs/performance.md, "Batched fits").
 
 Targets rendered otherwise than the fit: `--target-set KEY=VALUE` (repeatable)
 loads the targets' scenes with these overrides too (over `--set` and the fit
