@@ -14,13 +14,13 @@ it) and the batch's wall time. `--json FILE` also writes the numbers. With
 noise (`--noise`, or the config's `[noise]`), start i gets a fresh draw,
 seeded `seed + i`.
 
-Devices: the starts are spread over every device (`--devices auto`, the
-default; the CPU shows as one device per core, or `SPECTRALGRAD_CPU_DEVICES`,
-as on the command line), each device running its own starts one at a time,
-each start's scenes rendering on its one device (`spectralgrad.fit.starts`);
-`--devices 1` runs them all on one device, one after another. On 2 CPU cores
-shown as two devices, `--devices 1` measured the faster of the two (each
-device compiles the fit, and one fit already keeps both cores busy:
+Devices: `--devices all` spreads the starts over every device (the CPU shows
+as one device per core, or `SPECTRALGRAD_CPU_DEVICES`, as on the command
+line), each device running its own starts one at a time, each start's scenes
+rendering on its one device (`spectralgrad.fit.starts`); `--devices 1` runs
+them all on one device, one after another. `auto` (the default) is `all`
+except on a CPU: on 2 CPU cores shown as two devices, `1` measured the faster
+(each device compiles the fit, and one fit already keeps both cores busy:
 docs/performance.md, "Batched fits").
 
 Targets rendered otherwise than the fit: `--target-set KEY=VALUE` (repeatable)
@@ -60,7 +60,7 @@ from spectralgrad.errors import ConfigError
 from spectralgrad.fit import spec as fitting
 from spectralgrad.fit.config import load_fit_config
 from spectralgrad.fit.layout import resolve_free, set_free
-from spectralgrad.fit.starts import random_initial, run_starts
+from spectralgrad.fit.starts import batch_devices, random_initial, run_starts
 
 
 def parse_stages(text: str) -> list[fitting.Stage]:
@@ -299,8 +299,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--devices",
         default="auto",
-        help="auto: spread the starts over every device, each device its own starts "
-        "(the CPU shows as one device per core, as on the command line); 1: one device",
+        help="all: spread the starts over every device, each device its own starts "
+        "(the CPU shows as one device per core, as on the command line); 1: one device; "
+        "auto (default): all, except on a CPU, where 1 measured faster",
     )
     p.add_argument("--quiet", action="store_true", help="no line per run")
     p.add_argument("--json", help="also write the numbers to this file")
@@ -343,10 +344,9 @@ def _spec(args):
 
 
 def _devices(text: str) -> list:
-    if text not in ("auto", "1"):
-        raise ConfigError("--devices", "expected auto or 1", text)
-    devices = jax.devices()
-    return devices if text == "auto" else devices[:1]
+    if text not in ("auto", "all", "1"):
+        raise ConfigError("--devices", "expected auto, all or 1", text)
+    return batch_devices(text)
 
 
 def main(argv=None) -> int:

@@ -12,8 +12,6 @@ import sys
 import time
 from typing import TYPE_CHECKING
 
-import jax
-
 from spectralgrad.cli import interrupt
 from spectralgrad.cli.progress import Progress
 from spectralgrad.errors import ConfigError
@@ -21,7 +19,14 @@ from spectralgrad.fit.config import load_fit_config
 from spectralgrad.fit.layout import fmt
 from spectralgrad.fit.report import write_json, write_report
 from spectralgrad.fit.spec import SOLVERS
-from spectralgrad.fit.starts import StartRun, best_start, draw_starts, run_starts, spread
+from spectralgrad.fit.starts import (
+    StartRun,
+    batch_devices,
+    best_start,
+    draw_starts,
+    run_starts,
+    spread,
+)
 from spectralgrad.io import images as io
 
 if TYPE_CHECKING:
@@ -261,7 +266,7 @@ def _run_starts(args, spec, kw, progress, out, initials) -> int:
             print(_start_line(run), flush=True)
 
     count = len(initials)
-    devices = jax.devices()
+    devices = batch_devices(args.devices)
     if not args.quiet:
         used = min(len(devices), count)
         print(f"{count} starts on {used} device{'s' if used > 1 else ''}", flush=True)

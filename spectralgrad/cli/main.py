@@ -6,7 +6,7 @@
     spectralgrad trace CONFIG -o paths.json [--set KEY=VALUE ...]
     spectralgrad aim CONFIG --beam NAME --object PRISM [--wavelength NM]
     spectralgrad fit FIT_CONFIG -o DIR [--set KEY=VALUE ...] [--solver NAME] [--max-steps N]
-                               [--starts N] [--seed S]
+                               [--starts N] [--seed S] [--devices auto|all|1]
     spectralgrad view CONFIG [--set KEY=VALUE ...] [--host 127.0.0.1] [--port 8080]
 
 Every problem with the input prints one line naming the key or file and the
@@ -98,12 +98,19 @@ def _parser() -> argparse.ArgumentParser:
         type=int,
         default=1,
         metavar="N",
-        help="fit from N starts spread over the devices: the config's initial values, then "
+        help="fit from N starts (spread over --devices): the config's initial values, then "
         "N-1 drawn uniformly within the bounds; writes DIR/start_K/ for each, starts.json, "
         "and the best start's result.json and fit.png (default 1)",
     )
     f.add_argument(
         "--seed", type=int, default=0, metavar="S", help="seed of the random starts (default 0)"
+    )
+    f.add_argument(
+        "--devices",
+        choices=("auto", "all", "1"),
+        default="auto",
+        help="devices the starts are spread over, each its own starts: all, 1, or auto "
+        "(all, except on a CPU, where one measured faster; default)",
     )
     v = sub.add_parser("view", help="serve the scene to a browser: orbit, zoom, parameter panel")
     common(v)

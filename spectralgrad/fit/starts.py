@@ -146,6 +146,21 @@ def on_device(spec: FitSpec, device) -> FitSpec:
     return dataclasses.replace(spec, scene=move(spec.scene), targets=targets)
 
 
+def batch_devices(choice: str = "auto") -> list:
+    """The devices a batch of starts runs on: `"all"`, every device of JAX's
+    default backend; `"1"`, the first; `"auto"`, every device except on a CPU,
+    where one device measured faster (each device compiles the fit, and one fit
+    already keeps every core busy: docs/performance.md, "Batched fits")."""
+    devices = jax.devices()
+    if choice == "auto":
+        choice = "1" if jax.default_backend() == "cpu" else "all"
+    if choice == "all":
+        return devices
+    if choice == "1":
+        return devices[:1]
+    raise ValueError(f"expected auto, all or 1, got {choice!r}")
+
+
 def run_starts(
     spec: FitSpec,
     initials: Sequence[dict[str, Any]],
