@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import pathlib
 
+from spectralgrad.cli.devices import show_cpu_devices
+
 __all__ = ["OUT", "comparison_parser", "parse_comparison"]
 
 OUT = pathlib.Path(__file__).resolve().parent / "out"
@@ -32,6 +34,9 @@ def parse_comparison(p, argv, levels, settings: dict, quick: dict) -> argparse.N
     """
     p.add_argument("--levels", type=float, nargs="+", default=list(levels))
     args = p.parse_args(argv)
+    # spectralgrad on every core, as its command line runs it (the peers use
+    # every core too): one CPU device per core, before JAX starts.
+    show_cpu_devices()
     for k, v in settings.items():
         setattr(args, k, v)
     if args.quick:

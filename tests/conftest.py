@@ -11,6 +11,11 @@ import jax  # noqa: E402
 import pytest  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
+# JAX's backends start here, with one CPU device: the command line and the
+# experiments that show a CPU as one device per core (`cli.devices`), called
+# in-process, then find them started and change nothing, whichever test runs
+# first in a worker. Tests of several devices run in child processes.
+jax.devices()
 
 
 @pytest.fixture(autouse=True)
