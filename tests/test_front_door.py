@@ -95,7 +95,10 @@ def test_an_interrupt_swallowed_by_a_gc_callback_still_stops_the_render(
     fired = []
 
     def callback(phase, info):
-        if phase == "start" and not fired:
+        # Once the command's handler is installed (a collection while the
+        # arguments are parsed comes before it).
+        installed = signal.getsignal(signal.SIGINT) is not signal.default_int_handler
+        if phase == "start" and not fired and installed:
             fired.append(True)
             signal.raise_signal(signal.SIGINT)  # the handler runs inside this callback
 

@@ -7,7 +7,9 @@ running, and that may be a garbage-collector callback (JAX registers one,
 output. So the command's handler records the interrupt before it raises, and
 the command checks the record where it matters: `io.atomic_write` calls
 `check()` just before it renames a finished file into place, and `info` checks
-before it prints. Once a command has reached its final write it calls `hold()`:
+before it prints. The imports of JAX and the rest run inside `deferred()`, which
+records an interrupt and raises it once they are done. Once a command has
+reached its final write it calls `hold()`:
 from then on an interrupt is only recorded, and that write either stops at
 `check()` (exit 130, no output) or completes (exit 0). A `KeyboardInterrupt`
 that Python reports as unraisable is not printed while the handler is installed.
@@ -17,11 +19,12 @@ The library never installs the handler; `check()` does nothing without it.
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import sys
 import threading
 
-__all__ = ["install", "check", "hold", "requested", "acknowledge"]
+__all__ = ["install", "check", "hold", "deferred", "requested", "acknowledge"]
 
 _state = {"installed": False, "requested": False, "raise": True}
 
@@ -82,6 +85,23 @@ def hold() -> None:
     """From now on only record interrupts; the next `check()` decides."""
     if _state["installed"]:
         _state["raise"] = False
+
+
+@contextlib.contextmanager
+def deferred():
+    """Inside, interrupts are only recorded; on leaving, one that arrived is
+    raised (`check()`). For the imports of compiled extensions (jaxlib): a
+    `KeyboardInterrupt` raised while one initialises left the interpreter to
+    abort on its way out (exit -6 or -11, no message) instead of ending with
+    130."""
+    before = _state["raise"]
+    if _state["installed"]:
+        _state["raise"] = False
+    try:
+        yield
+    finally:
+        _state["raise"] = before
+    check()
 
 
 def acknowledge() -> bool:

@@ -265,13 +265,16 @@ def main(argv=None) -> int:
 def _run(args) -> int:
     import warnings
 
-    from spectralgrad.cli.devices import show_cpu_devices
-    from spectralgrad.cli.xla_cache import enable_compilation_cache
-    from spectralgrad.scene.diagnostics import show_one_line
-
-    warnings.showwarning = show_one_line  # a SceneWarning is one line on stderr
     try:
-        show_cpu_devices()
+        with interrupt.deferred():  # an interrupt here is raised once they are loaded
+            from spectralgrad.cli.devices import show_cpu_devices
+            from spectralgrad.cli.xla_cache import enable_compilation_cache
+            from spectralgrad.passes import compose  # noqa: F401  (JAX, numpy, colour)
+            from spectralgrad.scene import load  # noqa: F401
+            from spectralgrad.scene.diagnostics import show_one_line
+
+            warnings.showwarning = show_one_line  # a SceneWarning is one line on stderr
+            show_cpu_devices()
         distributed.join(args)
         enable_compilation_cache()
         if args.command == "render":
