@@ -47,3 +47,30 @@ def spawn_cli(*args, **kw) -> subprocess.Popen:
         return subprocess.Popen(cli_command(*args), env=cli_env(), text=True, **kw)
     finally:
         signal.signal(signal.SIGINT, old)
+
+
+def interrupt_at_checkpoint(proc, path, what: str = "the fit") -> str:
+    """Send SIGINT to `proc` once the JSON file at `path` says `"status":
+    "running"` (a fit's checkpoint); return its standard error. The pipes are
+    closed and the process is gone even when this fails."""
+    import json
+    import time
+
+    import pytest
+
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline:
+            if path.exists() and json.loads(path.read_text()).get("status") == "running":
+                break
+            assert proc.poll() is None, proc.communicate()
+            time.sleep(0.2)
+        else:
+            pytest.fail(f"{what} never checkpointed")
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.communicate()  # close the pipes even when the test fails
+    return stderr

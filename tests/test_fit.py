@@ -7,10 +7,8 @@ from __future__ import annotations
 import json
 import os
 import re
-import signal
 import subprocess
 import sys
-import time
 
 import jax
 import jax.numpy as jnp
@@ -29,7 +27,7 @@ from spectralgrad.fit.targets import read_target_image
 from spectralgrad.io import images as sgio
 from spectralgrad.spectra import observer
 
-from .subprocesses import REPO, run_cli, spawn_cli
+from .subprocesses import REPO, interrupt_at_checkpoint, run_cli, spawn_cli
 
 DATA = REPO / "tests" / "data"
 TINY = DATA / "fit_tiny.toml"
@@ -427,22 +425,7 @@ def test_cli_ctrl_c_writes_the_fit_so_far(tmp_path):
     proc = spawn_cli(
         "fit", cfg, "-o", out, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE
     )
-    try:
-        deadline = time.monotonic() + 300
-        while time.monotonic() < deadline:
-            path = out / "result.json"
-            if path.exists() and json.loads(path.read_text()).get("status") == "running":
-                break
-            assert proc.poll() is None, proc.communicate()
-            time.sleep(0.2)
-        else:
-            pytest.fail("the fit never checkpointed")
-        proc.send_signal(signal.SIGINT)
-        _, stderr = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        proc.communicate()  # close the pipes even when the test fails
+    stderr = interrupt_at_checkpoint(proc, out / "result.json")
     assert proc.returncode == 130, stderr
     result = json.loads((out / "result.json").read_text())
     assert result["interrupted"] is True and result["converged"] is False

@@ -6,17 +6,13 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
 import textwrap
-import time
-
-import pytest
 
 from spectralgrad.cli import main as cli
 
-from .subprocesses import REPO, run_cli, spawn_cli
+from .subprocesses import REPO, interrupt_at_checkpoint, run_cli, spawn_cli
 
 TINY = REPO / "tests" / "data" / "fit_tiny.toml"
 CENTER, PAPER = "lights.lamp.spectrum.center", "materials.paper.diffuse.value"
@@ -116,29 +112,14 @@ def test_ctrl_c_during_a_batch_writes_the_starts_so_far(tmp_path):
         "fit", cfg, "-o", out, "--starts", "4", cwd=REPO, stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
     )  # fmt: skip
-    try:
-        deadline = time.monotonic() + 300
-        path = out / "start_0" / "result.json"
-        while time.monotonic() < deadline:
-            if path.exists() and json.loads(path.read_text()).get("status") == "running":
-                break
-            assert proc.poll() is None, proc.communicate()
-            time.sleep(0.2)
-        else:
-            pytest.fail("the batch never checkpointed")
-        proc.send_signal(signal.SIGINT)
-        _, stderr = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        proc.communicate()
+    stderr = interrupt_at_checkpoint(proc, out / "start_0" / "result.json", "the batch")
     assert proc.returncode == 130, stderr
     assert "interrupted" in stderr
     starts = json.loads((out / "starts.json").read_text())
     assert starts["interrupted"] is True
     begun = [run for run in starts["runs"] if run["status"] != "not started"]
     assert begun and all(run["status"] == "interrupted" for run in begun)
-    result = json.loads(path.read_text())
+    result = json.loads((out / "start_0" / "result.json").read_text())
     assert result["interrupted"] is True and result["steps"] >= 1
     assert json.loads((out / "result.json").read_text())["interrupted"] is True
 

@@ -42,8 +42,8 @@ def cpu_devices() -> int:
 def show_cpu_devices() -> int:
     """Show JAX's CPU backend as `cpu_devices()` devices, and return the count
     set (0 when none was: `XLA_FLAGS=--xla_force_host_platform_device_count`
-    is set and wins, or JAX has already started, as in a Python session that
-    ran a computation before calling the command line)."""
+    is set and wins, or JAX has already started: `main` called from Python
+    after a computation, where the count can no longer change)."""
     if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
         return 0
     import jax
