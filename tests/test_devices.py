@@ -70,8 +70,8 @@ def test_every_shipped_config_renders_the_one_device_image():
     )
     assert len(out) >= 10 + 3
     # float32: a split pass compiles to other loop shapes, whose vectorised
-    # arithmetic rounds a few ulps otherwise (fluorescence.toml measured
-    # 1.19e-6 of its brightest pixel, 2026-12-18); float64: 1e-12.
+    # arithmetic rounds a few ulps otherwise (fluorescence.toml's differ by
+    # more than 1e-6 of its brightest pixel); float64: 1e-12.
     for name, error in out.items():
         limit = 1e-12 if "float64" in name else 2e-6
         assert error <= limit, (name, error)

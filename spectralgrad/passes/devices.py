@@ -9,8 +9,8 @@ devices (axis `AXIS`):
 - `on_devices(fn, count)` runs a whole pass under `jax.shard_map` with every
   input and the output replicated: each device runs the same program on the same
   values, and nothing in it is left to XLA's partitioner (which, given a loop
-  outside the split part, sharded its carry and ran 5-10x slower: measured on
-  the room's camera pass, 2026-12-18).
+  outside the split part, shards its carry and adds a collective to each of
+  its iterations).
 - `split_map(fn, rows, count)` inside it: each device maps `fn` over its share
   of the rows (its slice, by `lax.axis_index`), and the shares are gathered
   once (`all_gather`), so that what follows sees whole arrays, as with one
