@@ -216,11 +216,16 @@ def grad_case(args) -> None:
     scene = sg.load_scene(args.config, overrides)
     st, data, params = scene.structure, scene.data, scene.params
     rng = np.random.default_rng(0)
+    # Data, weights and lit textures are arguments, as a fit passes them
+    # (`fit.residuals`): closed over, they would be constants in the program,
+    # which compiles slower (23 against 17 s for the room's gradient at
+    # 640 x 480, measured 2026-12-18 on the 2-core Xeon) and is not what a fit runs.
+    fixed = None
     if args.grad_case == "lightmap":
         shape = jax.eval_shape(functools.partial(renderer.lightmap_pass, st), data, params)
         w = jnp.asarray(rng.uniform(0.5, 1.5, shape.xyz.shape), shape.xyz.dtype)
 
-        def forward(p):
+        def forward(p, data, fixed):
             return renderer.lightmap_pass(st, data, p).xyz
 
     else:
@@ -230,33 +235,35 @@ def grad_case(args) -> None:
         if args.grad_case == "camera":
             fixed = renderer.lightmap_jit(st, data, params)
 
-            def forward(p):
+            def forward(p, data, fixed):
                 return renderer.camera_only(st, data, p, fixed)
 
         else:
 
-            def forward(p):
+            def forward(p, data, fixed):
                 return renderer.render_image(st, data, p)
 
-    def loss(p):
-        return jnp.sum(w * forward(p) ** 2)
+    def loss(p, data, fixed, w):
+        return jnp.sum(w * forward(p, data, fixed) ** 2)
 
     grad = jax.jit(jax.grad(loss))
     fwd = jax.jit(forward)
+    inputs = (params, data, fixed, w)
     t0, c0 = time.perf_counter(), time.process_time()
-    compiled = grad.lower(params).compile()
+    compiled = grad.lower(*inputs).compile()
     t_compile, c_compile = time.perf_counter() - t0, time.process_time() - c0
     t0 = time.perf_counter()
-    jax.block_until_ready(compiled(params))
+    jax.block_until_ready(compiled(*inputs))
     t_first = time.perf_counter() - t0
-    grad_warm = warm_time(lambda: compiled(params), args.repeats, warmup=False)
+    grad_warm = warm_time(lambda: compiled(*inputs), args.repeats, warmup=False)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB -> MiB
-    forward_warm = warm_time(lambda: fwd(params), args.repeats)
+    forward_warm = warm_time(lambda: fwd(params, data, fixed), args.repeats)
     row = {
         "image": f"{st.width}x{st.height}",
         "grad_compile_s": t_compile,
         "grad_compile_cpu_s": c_compile,  # less sensitive to other load on the host
         "grad_first_call_s": t_first,
+        "grad_first_s": t_compile + t_first,  # compile and first call: a fit's first gradient
         "grad_warm_s": grad_warm,
         "forward_warm_s": forward_warm,
         "grad_over_forward": grad_warm / forward_warm,

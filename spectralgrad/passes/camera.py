@@ -17,6 +17,8 @@ outer reflection.
 
 from __future__ import annotations
 
+import functools
+import math
 from typing import Any, NamedTuple
 
 import jax
@@ -549,7 +551,12 @@ def shade_sparse(
 
     The flagged indices are packed to the front (`_compact`) and shaded in
     blocks of `block_rays // rays` entries (`Tiling.sparse_block_rays`), each block under a
-    `lax.cond` that skips it once they are used up. `positions(p)` gives the
+    `lax.cond` that skips it once they are used up. The blocks go in groups
+    of about the square root of their number, each group under a `lax.cond`
+    too: under `jax.grad`, every skipped `lax.cond` adds a dense cotangent of
+    each lit-texture row it reads (a zero array the size of the table), so
+    a group skipped whole adds one, not one per block (the room's gradient
+    at 640 x 480: 75 blocks in 9 groups). `positions(p)` gives the
     (entries, rays) pixel positions of the rays of entries `p`. With
     `devices`, each device runs every `devices`-th block (`devices.split_map`).
 
@@ -584,7 +591,29 @@ def shade_sparse(
 
         return jax.lax.cond(b * per < count, run, skip, p)
 
-    values = split_map(lambda a: jax.lax.map(jax.checkpoint(one), a), (block, where), devices)
+    def share(args):  # this device's blocks, in increasing order
+        b, p = args
+        local = b.shape[0]
+        size = math.isqrt(local - 1) + 1 if local > 1 else 1  # blocks per group
+        groups = -(-local // size)
+        pad = groups * size - local
+        b = jnp.concatenate([b, jnp.full((pad,), blocks, b.dtype)]).reshape(groups, size)
+        p = jnp.concatenate([p, jnp.full((pad, per), n, p.dtype)]).reshape(groups, size, per)
+
+        def group(args):
+            def skip(_):
+                return tuple(jnp.zeros((size, per), dtype) for _ in range(channels))
+
+            run = functools.partial(jax.lax.map, jax.checkpoint(one))
+            return jax.lax.cond(args[0][0] * per < count, run, skip, args)
+
+        # `jax.checkpoint` keeps the lit textures, which every group reads,
+        # out of the residuals stacked per group (a `lax.cond`'s residuals
+        # are its outputs, and would be).
+        out = jax.lax.map(jax.checkpoint(group), (b, p))
+        return tuple(c.reshape(groups * size, per)[:local] for c in out)
+
+    values = split_map(share, (block, where), devices)
     return jnp.stack([c.reshape(-1) for c in values], axis=-1), where.reshape(-1)
 
 
@@ -677,10 +706,10 @@ def _divisor_at_most(size: int, target: int) -> int:
 
 class _Frame(NamedTuple):
     """What every run of the pinhole pass reads (built once per call of
-    `_pinhole_shader`): the camera, the lit textures as one channel-major
-    table (`Lightmap.table`: output channels, then per-light visibility) and
-    per-triangle tables, channel-major too, for the specular term and pixel
-    shadows."""
+    `_pinhole_shader`): the camera, the lit textures as one array per
+    channel (`Lightmap.table`: output channels, then per-light visibility) and
+    per-triangle tables, one array per channel too, for the specular term and
+    pixel shadows."""
 
     structure: Any
     data: Any
@@ -690,11 +719,17 @@ class _Frame(NamedTuple):
     eye: jax.Array
     basis: tuple
     layout: tuple
-    table: jax.Array
+    table: tuple
     per_tri: dict
     has_specular: jax.Array | None
     nc: int  # output channels: 3, or one per bin
     specular: bool  # the scene has a specular term and lights
+
+
+def _rows(a):
+    """(N, R) -> R arrays of (N,): per-row tables read inside the pass's loops
+    (see `Lightmap.table` for why rows are arrays of their own)."""
+    return tuple(a.T)
 
 
 def _frame(structure, data, params, world, lightmap, folded) -> _Frame:
@@ -702,27 +737,32 @@ def _frame(structure, data, params, world, lightmap, folded) -> _Frame:
     film = Film.of(data, params)
     basis = camera_basis(cam)
     layout = _texture_layout(structure, data)
-    table = lightmap.table(film.response)  # (C + L, X): output channels, visibility
+    table = lightmap.table(film.response)  # C + L rows of (X,): output channels, visibility
+    nc, n_lights = film.channels, structure.light_count
+    # Visibility (binary shadow rays) and `near_edge` are constant in every
+    # parameter: without a cotangent, the loops that read them add none.
+    table = tuple(
+        jax.lax.stop_gradient(row) if nc <= r < nc + n_lights or r == nc + 2 * n_lights else row
+        for r, row in enumerate(table)
+    )
     m_t = data["tri_material"]
-    n_lights = structure.light_count
-    nc = film.channels
     specular = structure.any_specular and n_lights > 0
     per_tri = {}
     has_specular = None
     if specular:
         per_tri["shininess"] = folded.shininess[m_t]
         colour = film.per_light(folded.specular)  # linear sRGB
-        per_tri["colour"] = colour[m_t].reshape(-1, nc * n_lights).T  # (CL, T)
-        per_tri["normal"] = world.normal.T  # (3, T)
+        per_tri["colour"] = _rows(colour[m_t].reshape(-1, nc * n_lights))  # C L of (T,)
+        per_tri["normal"] = _rows(world.normal)  # 3 of (T,)
         if structure.any_smooth:
-            per_tri["vertex_normals"] = world.vertex_normals.reshape(-1, 9).T  # (9, T)
+            per_tri["vertex_normals"] = _rows(world.vertex_normals.reshape(-1, 9))  # 9 of (T,)
             per_tri["smooth"] = world.smooth
         has_specular = jnp.asarray(structure.material_has_specular)[m_t]
     if structure.pixel_shadows:
         # Each light's diffuse colour (the texel colour's `C @ (Kd * I_l)`) in the
         # output channels (linear sRGB, a camera's raw RGB, or one per bin).
         diffuse = film.per_light(folded.diffuse)
-        per_tri["diffuse"] = diffuse[m_t].reshape(-1, nc * n_lights).T  # (C L, T)
+        per_tri["diffuse"] = _rows(diffuse[m_t].reshape(-1, nc * n_lights))  # C L of (T,)
     return _Frame(
         structure,
         data,
@@ -934,11 +974,6 @@ def _own_shadows(structure, params, world, table, per_tri, hit, corners, d, flag
     dirs, dist, _ = light_directions(structure, params, point)
     gn = world.normal[idx]
     side = jnp.sign(jnp.einsum("rc,rlc->rl", gn, dirs))
-    flat, size = table.reshape(-1), table.shape[1]
-
-    def tap(row, i):  # one gather from the flat table: no copy of the row
-        return flat[row * size + i]
-
     vis, lit = [], []
     for li in range(n_lights):
         blocked = raycast.occluded(
@@ -951,7 +986,7 @@ def _own_shadows(structure, params, world, table, per_tri, hit, corners, d, flag
         )
         own = jnp.where(blocked, 0.0, 1.0).astype(rgb[0].dtype)
         free, shown = nc + n_lights + li, nc + li
-        taps = [(w, tap(free, i), tap(shown, i)) for i, w in corners]
+        taps = [(w, table[free][i], table[shown][i]) for i, w in corners]
         unshadowed = sum(w * f for w, f, _ in taps)
         texels = sum(w * f * v for w, f, v in taps)
         vis.append(own)

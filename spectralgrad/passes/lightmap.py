@@ -35,8 +35,8 @@ class Lightmap(NamedTuple):
       splatted beam light): C = 3 response channels (XYZ for CIE 1931), or one
       per bin for spectral output (`observer.render_matrices`).
     - `visibility`: (X, L) the fraction of each light that reaches the texel.
-    - `planar`: optional (3 + L, X) copy of both, channel-major, the colour in
-      linear sRGB (see `table`).
+    - `planar`: optional copy of both, one (X,) array per channel, the colour
+      in linear sRGB (see `table`).
     - `unshadowed`: optional (X, L) each light's diffuse factor without its
       shadow, `max(0, N.L) * falloff`; kept with `render.pixel_shadows`.
     - `near_edge`: optional (X,) 1 where a light's visibility differs between
@@ -51,10 +51,10 @@ class Lightmap(NamedTuple):
     unshadowed: jax.Array | None = None
     near_edge: jax.Array | None = None
 
-    def table(self, xyz_to_rgb) -> jax.Array:
-        """(C + L, X): each texel's colour in the output channels (`Film.rows`: `xyz_to_rgb @
-        xyz`: linear sRGB, a camera's raw RGB, or one per bin) and its
-        `visibility`, one row per channel.
+    def table(self, xyz_to_rgb) -> tuple[jax.Array, ...]:
+        """C + L rows of (X,): each texel's colour in the output channels
+        (`Film.rows`: `xyz_to_rgb @ xyz`: linear sRGB, a camera's raw RGB, or
+        one per bin) and its `visibility`, one array per channel.
 
         What the pinhole camera pass reads: a channel's texels are contiguous,
         so its gathers and the arithmetic on them vectorise, and a pixel's
@@ -62,14 +62,19 @@ class Lightmap(NamedTuple):
         them for each output channel: 6 ms of the room's camera pass).
         `compose` stores it with the lit textures (`planar`), so camera-only
         renders do not compute it.
+
+        Each row is an array of its own, not a row of one (C + L, X) array:
+        under `jax.grad`, a loop that reads the rows adds each iteration's
+        cotangent into them in place (a scatter-add), where rows of one array
+        add a dense (C + L, X) cotangent per iteration (`docs/performance.md`,
+        "Gradients").
         """
         if self.planar is not None:
             return self.planar
-        rgb = Film(xyz_to_rgb).rows(self.xyz)
-        rows = [rgb, self.visibility.T]
-        if self.unshadowed is not None:  # (C + 2L + 1, X): then `unshadowed`, `near_edge`
-            rows += [self.unshadowed.T, self.near_edge[None]]
-        return jnp.concatenate(rows, axis=0)
+        rows = [*Film(xyz_to_rgb).rows(self.xyz), *self.visibility.T]
+        if self.unshadowed is not None:  # C + 2L + 1 rows: then `unshadowed`, `near_edge`
+            rows += [*self.unshadowed.T, self.near_edge]
+        return tuple(rows)
 
 
 def light_factors(
