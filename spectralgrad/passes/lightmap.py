@@ -18,6 +18,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.ad_checkpoint import checkpoint_name
 
 from spectralgrad.geometry.world import World, shading_normal
 from spectralgrad.optics.lights import light_directions
@@ -117,7 +118,9 @@ def light_factors(
                 clusters=clusters,
             )
             vis.append(jnp.where(blocked, 0.0, 1.0).astype(points.dtype))
-        visibility = jnp.stack(vis, -1)
+        # Named so that a checkpoint can keep it (`compute_lightmap`): under
+        # `jax.grad` the shadow rays then run once, not again in the reverse pass.
+        visibility = checkpoint_name(jnp.stack(vis, -1), "visibility")
     else:
         visibility = jnp.ones_like(cos)
     return cos * fall * visibility, visibility
@@ -162,9 +165,11 @@ def compute_lightmap(structure, data, params, world: World, folded) -> Lightmap:
         material = data["tri_material"][idx]
         # Under `jax.grad` a chunk is recomputed in the reverse pass rather than
         # keeping its shadow rays' intermediates (`jax.checkpoint`; the forward
-        # computation is unchanged).
+        # computation is unchanged), all but its visibility: (chunk, L) values
+        # whose derivative is zero, and whose shadow rays are most of the chunk's work.
+        keep = jax.checkpoint_policies.save_only_these_names("visibility")
         xyz, vis = raycast.chunked_map(
-            jax.checkpoint(chunk),
+            jax.checkpoint(chunk, policy=keep),
             (idx, points, normals, material),
             chunk_for(idx.shape[0], structure.chunk, structure.devices),
         )
