@@ -9,17 +9,41 @@ devices, and each process renders its share of the rays (`passes.devices`);
 the shares are gathered on every process and process 0 writes the file.
 `--coordinator auto` lets `jax.distributed.initialize` read a cluster's own
 variables (SLURM's `SLURM_*`, Open MPI's, ...) for all three.
+
+`spectralgrad fit --starts N` with the same flags deals the starts out over
+the processes (`cli.fit`); what they exchange goes through JAX itself, so it
+works across hosts without a shared filesystem: `agree` (whether every process
+passed its checks), `gather_bytes` (each process's outcome, as bytes in a
+`process_allgather` of fixed-shape arrays), and `signal_stop` /
+`stop_signalled` (Ctrl-C in one process stops the others' fits) and
+`wait_for_all` (every process has finished its share), both through the
+coordination service's key-value store, which a process polls while its own
+work runs.
 """
 
 from __future__ import annotations
 
+import numpy as np
+
 from spectralgrad.errors import ConfigError
 
-__all__ = ["add_arguments", "join", "writes_output", "local_copy"]
+__all__ = [
+    "add_arguments",
+    "join",
+    "writes_output",
+    "local_copy",
+    "agree",
+    "gather_bytes",
+    "signal_stop",
+    "stop_signalled",
+    "wait_for_all",
+]
+
+_STOP_KEY = "spectralgrad/stop"
 
 
-def add_arguments(parser) -> None:
-    group = parser.add_argument_group("several processes (one image; process 0 writes it)")
+def add_arguments(parser, what: str = "one image; process 0 writes it") -> None:
+    group = parser.add_argument_group(f"several processes ({what})")
     group.add_argument(
         "--coordinator",
         metavar="HOST:PORT",
@@ -76,3 +100,84 @@ def local_copy(x):
     """A replicated array as this process's copy (the array itself when one
     process holds all of it)."""
     return x if x.is_fully_addressable else x.addressable_data(0)
+
+
+def agree(ok: bool) -> bool:
+    """Whether `ok` holds on every process (a collective: every process calls
+    it at the same point; alone, `ok` itself)."""
+    import jax
+
+    if jax.process_count() == 1:
+        return ok
+    from jax.experimental import multihost_utils
+
+    flags = multihost_utils.process_allgather(np.array([int(ok)], np.int32))
+    return bool(np.all(np.asarray(flags)))
+
+
+def gather_bytes(data: bytes) -> list[bytes]:
+    """Every process's `data`, in process order, on every process (a
+    collective; alone, `[data]`). Two `process_allgather`s: the lengths, then
+    the bytes padded to the longest."""
+    import jax
+
+    if jax.process_count() == 1:
+        return [data]
+    from jax.experimental import multihost_utils
+
+    sizes = np.asarray(multihost_utils.process_allgather(np.array([len(data)], np.int32)))
+    sizes = sizes.reshape(-1)
+    padded = np.zeros(max(1, int(sizes.max())), np.uint8)
+    padded[: len(data)] = np.frombuffer(data, np.uint8)
+    every = np.asarray(multihost_utils.process_allgather(padded)).reshape(len(sizes), -1)
+    return [every[i, : sizes[i]].tobytes() for i in range(len(sizes))]
+
+
+def _client():
+    """The coordination service's client (`None` alone or before `join`)."""
+    import jax
+
+    if jax.process_count() == 1:
+        return None
+    from jax._src import distributed  # the client of jax.distributed.initialize
+
+    return getattr(distributed.global_state, "client", None)
+
+
+def signal_stop() -> None:
+    """Ask every process to stop (Ctrl-C in this one); alone, nothing."""
+    client = _client()
+    if client is not None:
+        client.key_value_set(_STOP_KEY, "1", allow_overwrite=True)
+
+
+def stop_signalled() -> bool:
+    """Whether a process has called `signal_stop` (alone: never)."""
+    client = _client()
+    if client is None:
+        return False
+    try:
+        return client.key_value_try_get(_STOP_KEY) == "1"
+    except Exception:  # not set: the store answers NOT_FOUND as an error
+        return False
+
+
+def wait_for_all(name: str, stop_requested, poll: float = 0.1) -> None:
+    """Say that this process has reached `name`, and wait until every process
+    has; meanwhile `signal_stop` as soon as `stop_requested()` (Ctrl-C while
+    this process waits for the others). Alone, nothing."""
+    import time
+
+    import jax
+
+    client = _client()
+    if client is None:
+        return
+    folder = f"spectralgrad/{name}/"
+    client.key_value_set(folder + str(jax.process_index()), "1", allow_overwrite=True)
+    signalled = False
+    while len(client.key_value_dir_get(folder)) < jax.process_count():
+        if not signalled and stop_requested():
+            signal_stop()
+            signalled = True
+        time.sleep(poll)

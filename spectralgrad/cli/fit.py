@@ -1,5 +1,16 @@
 """`spectralgrad fit`: run a fit config, show progress, checkpoint, write the report;
-with `--starts N`, N starts spread over the devices (`fit.starts`).
+with `--starts N`, N starts spread over the devices (`fit.starts`); with
+`--coordinator` too, over several processes or hosts (`cli.distributed`).
+
+Across processes every process checks its flags and loads the fit config, and
+none starts a fit unless every one passed (`distributed.agree`). Each process
+runs its share of the starts (`starts.deal`: start k on process k % P) on its
+own devices. When all have finished (`distributed.wait_for_all`), every
+process's finished starts (their results, parameter vectors and report
+images) are gathered (`distributed.gather_bytes`), and process 0 writes every
+`start_K/`, the best and `starts.json` exactly as one process would have;
+the others write nothing. Only process 0's own starts write checkpoints while
+they run.
 
 Kept apart from `cli.py` so that the command's parser stays one small table.
 """
@@ -12,7 +23,7 @@ import sys
 import time
 from typing import TYPE_CHECKING
 
-from spectralgrad.cli import interrupt
+from spectralgrad.cli import distributed, interrupt
 from spectralgrad.cli.progress import Progress
 from spectralgrad.errors import ConfigError
 from spectralgrad.fit.config import load_fit_config
@@ -20,12 +31,16 @@ from spectralgrad.fit.layout import fmt
 from spectralgrad.fit.report import write_json, write_report
 from spectralgrad.fit.spec import SOLVERS
 from spectralgrad.fit.starts import (
+    Batch,
     StartRun,
     batch_devices,
     best_start,
+    deal,
     draw_starts,
+    pack_batch,
     run_starts,
     spread,
+    unpack_batch,
 )
 from spectralgrad.io import images as io
 
@@ -144,14 +159,37 @@ def _short(v) -> str:
 
 def run_fit(args, overrides) -> int:
     """The `fit` command (see `cli.py`)."""
-    progress = Progress(args.quiet)
+    import jax
+
+    several = jax.process_count() > 1
+    writer = distributed.writes_output()
+    progress = Progress(args.quiet or not writer)
+    try:
+        out, spec, kw, initials = _prepare(args, overrides, progress, several, writer)
+    except BaseException:
+        distributed.agree(False)  # the other processes stop too
+        raise
+    if not distributed.agree(True):
+        raise ConfigError("--coordinator", "another process stopped; its error says why")
+    if initials is not None:
+        return _run_starts(args, spec, kw, progress, out, initials, writer)
+    return _run_one(args, spec, kw, progress, out)
+
+
+def _prepare(args, overrides, progress, several: bool, writer: bool):
+    """Every check before any work: the output folder (checked by the process
+    that writes it), the flags, the fit config and the starts (`None`: one)."""
     count = getattr(args, "starts", 1)
     if not isinstance(count, int) or count < 1:
         raise ConfigError("--starts", "expected a positive integer", count)
+    if several and count == 1:
+        raise ConfigError(
+            "--starts", "expected N > 1 with --coordinator: the processes share out the starts", 1
+        )
     seed = getattr(args, "seed", 0)
     if not isinstance(seed, int) or seed < 0:
         raise ConfigError("--seed", "expected a non-negative integer", seed)
-    out = _check_output_dir(args.output)
+    out = _check_output_dir(args.output) if writer else pathlib.Path(args.output)
     with progress.step(f"loading {args.config}"):
         spec = load_fit_config(args.config, overrides)
     kw = {}
@@ -163,9 +201,12 @@ def run_fit(args, overrides) -> int:
         if args.max_steps < 1:
             raise ConfigError("--max-steps", "expected a positive integer", args.max_steps)
         kw["max_steps"] = args.max_steps
-    if count > 1:
-        initials = draw_starts(spec, count, seed, "--starts")
-        return _run_starts(args, spec, kw, progress, out, initials)
+    initials = draw_starts(spec, count, seed, "--starts") if count > 1 else None
+    return out, spec, kw, initials
+
+
+def _run_one(args, spec, kw, progress, out) -> int:
+    """A fit from one start: `DIR/result.json` and `DIR/fit.png`."""
     created = _make_output_dir(out)
     reporter = _Reporter(progress, out, spec, kw.get("max_steps", spec.max_steps))
     try:
@@ -221,11 +262,11 @@ def _checkpoints(out: pathlib.Path, spec, max_steps):
     return make
 
 
-def _starts_json(batch, best, seed) -> dict:
+def _starts_json(batch, best, seed, processes: int = 1) -> dict:
     runs = []
     for run in batch.runs:
         r = run.result
-        entry = {"start": run.index, "device": run.device}
+        entry = {"start": run.index, "process": run.process, "device": run.device}
         if r is None:
             entry["status"] = "not started"
         else:
@@ -243,6 +284,7 @@ def _starts_json(batch, best, seed) -> dict:
     return {
         "starts": len(batch.runs),
         "seed": seed,
+        "processes": processes,
         "devices": batch.devices,
         "best": best.index if best is not None else None,
         "converged": sum(1 for r in batch.runs if r.result is not None and r.result.converged),
@@ -253,10 +295,15 @@ def _starts_json(batch, best, seed) -> dict:
     }
 
 
-def _run_starts(args, spec, kw, progress, out, initials) -> int:
+def _run_starts(args, spec, kw, progress, out, initials, writer: bool) -> int:
     """`fit --starts N`: every start in `DIR/start_K/`, the best in `DIR`,
-    and `DIR/starts.json`."""
-    _make_output_dir(out)
+    and `DIR/starts.json` (written by process 0 alone, for every process's
+    starts)."""
+    import jax
+
+    processes = jax.process_count()
+    if writer:
+        _make_output_dir(out)
     written: set[int] = set()
 
     def write(run: StartRun) -> None:
@@ -265,29 +312,56 @@ def _run_starts(args, spec, kw, progress, out, initials) -> int:
         if not args.quiet:
             print(_start_line(run), flush=True)
 
+    def stop() -> bool:
+        if interrupt.requested():
+            distributed.signal_stop()
+            return True
+        return distributed.stop_signalled()
+
     count = len(initials)
+    mine = deal(count, processes, jax.process_index())
     devices = batch_devices(args.devices)
-    if not args.quiet:
-        used = min(len(devices), count)
-        print(f"{count} starts on {used} device{'s' if used > 1 else ''}", flush=True)
+    used = min(len(devices), max(1, len(mine)))
+    if writer and not args.quiet:
+        where = f"{used} device{'s' if used > 1 else ''}"
+        if processes > 1:
+            where = f"{processes} processes ({len(mine)} here on {where})"
+        print(f"{count} starts on {where}", flush=True)
+    begun = time.perf_counter()
     batch = run_starts(
         spec,
-        initials,
+        [initials[k] for k in mine],
         devices,
+        indices=mine,
         overrides=lambda i: kw,
-        callback=_checkpoints(out, spec, kw.get("max_steps", spec.max_steps)),
-        on_done=write,
-        stop_requested=interrupt.requested,
+        callback=_checkpoints(out, spec, kw.get("max_steps", spec.max_steps)) if writer else None,
+        on_done=write if writer else None,
+        stop_requested=stop if processes > 1 else interrupt.requested,
     )
     interrupted = interrupt.acknowledge() or batch.interrupted
+    if processes > 1:
+        if interrupted:
+            distributed.signal_stop()
+        # Ctrl-C from here is recorded: while this process waits it stops the
+        # others' fits, and the gather below completes on every process.
+        interrupt.hold()
+        distributed.wait_for_all("starts", interrupt.requested)
+        batch = _merged(distributed.gather_bytes(pack_batch(batch)), time.perf_counter() - begun)
+        interrupted = interrupt.acknowledge() or interrupted or batch.interrupted
     best = best_start(batch.runs)
+    if not writer:
+        if interrupted:
+            print("spectralgrad: interrupted; process 0 writes the starts so far", file=sys.stderr)
+        return _exit_code(interrupted, best, None)
     with progress.step(f"writing {out}"):
         for run in batch.runs:
             if run.result is not None and run.index not in written:
                 write_report(run.result, out / f"start_{run.index}")
+                if processes > 1 and not args.quiet:
+                    print(_start_line(run), flush=True)
         if best is not None:
             write_report(best.result, out)
-        write_json(out / "starts.json", _starts_json(batch, best, args.seed))
+        write_json(out / "starts.json", _starts_json(batch, best, args.seed, processes))
     if not args.quiet:
         if best is not None:
             print(f"best: start {best.index}")
@@ -298,11 +372,33 @@ def _run_starts(args, spec, kw, progress, out, initials) -> int:
                 f"max {_short(s['max'])} over {s['count']} converged starts"
             )
         print(f"{count} starts in {batch.wall_time:.1f} s on {', '.join(batch.devices)}")
+    return _exit_code(interrupted, best, out)
+
+
+def _merged(parts: list[bytes], wall_time: float) -> Batch:
+    """One batch of every process's share (`parts`, in process order): the
+    starts in order, the devices in process order, and the wall time until
+    the last process finished."""
+    shares = [unpack_batch(part) for part in parts]
+    runs = sorted((run for share in shares for run in share.runs), key=lambda r: r.index)
+    return Batch(
+        runs,
+        any(share.interrupted for share in shares),
+        wall_time,
+        [device for share in shares for device in share.devices],
+    )
+
+
+def _exit_code(interrupted: bool, best: StartRun | None, out) -> int:
+    """130 interrupted, 3 if the best start did not converge, else 0; the
+    reason on standard error where `out` was written (`None`: no message)."""
     if interrupted:
-        print(f"spectralgrad: interrupted; wrote the starts so far to {out}", file=sys.stderr)
+        if out is not None:
+            print(f"spectralgrad: interrupted; wrote the starts so far to {out}", file=sys.stderr)
         return 130
     if best is None or not best.result.converged:
-        why = best.result.message if best is not None else "no start finished"
-        print(f"spectralgrad: the best start did not converge: {why}", file=sys.stderr)
+        if out is not None:
+            why = best.result.message if best is not None else "no start finished"
+            print(f"spectralgrad: the best start did not converge: {why}", file=sys.stderr)
         return 3
     return 0

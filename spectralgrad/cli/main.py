@@ -7,6 +7,7 @@
     spectralgrad aim CONFIG --beam NAME --object PRISM [--wavelength NM]
     spectralgrad fit FIT_CONFIG -o DIR [--set KEY=VALUE ...] [--solver NAME] [--max-steps N]
                                [--starts N] [--seed S] [--devices auto|all|1]
+                               [--coordinator HOST:PORT --num-processes N --process-id I]
     spectralgrad view CONFIG [--set KEY=VALUE ...] [--host 127.0.0.1] [--port 8080]
 
 Every problem with the input prints one line naming the key or file and the
@@ -111,6 +112,9 @@ def _parser() -> argparse.ArgumentParser:
         default="auto",
         help="devices the starts are spread over, each its own starts: all, 1, or auto "
         "(all, except on a CPU, where one measured faster; default)",
+    )
+    distributed.add_arguments(
+        f, "--starts N > 1 dealt out: start k on process k mod P; process 0 writes all"
     )
     v = sub.add_parser("view", help="serve the scene to a browser: orbit, zoom, parameter panel")
     common(v)

@@ -18,11 +18,17 @@ reuse them.
 - `run_starts(spec, initials, devices)`: the fits, as a `Batch` of `StartRun`s.
 - `best_start`, `spread`: the start with the lowest final loss, and each
   parameter's minimum, median and maximum over the converged starts.
+- `deal(count, processes, process)`: which starts a process runs when several
+  processes share a batch (`spectralgrad fit --coordinator`), and
+  `pack_batch` / `unpack_batch`: a process's share of the batch as bytes, for
+  process 0 to write as if it had run every start itself.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import io
+import json
 import math
 import queue
 import threading
@@ -50,6 +56,9 @@ __all__ = [
     "best_start",
     "spread",
     "device_name",
+    "deal",
+    "pack_batch",
+    "unpack_batch",
 ]
 
 
@@ -62,6 +71,7 @@ class StartRun:
     initial: dict[str, Any]
     device: str | None = None
     result: FitResult | None = None
+    process: int = 0
 
 
 @dataclasses.dataclass
@@ -148,10 +158,11 @@ def on_device(spec: FitSpec, device) -> FitSpec:
 
 def batch_devices(choice: str = "auto") -> list:
     """The devices a batch of starts runs on: `"all"`, every device of JAX's
-    default backend; `"1"`, the first; `"auto"`, every device except on a CPU,
+    default backend that this process holds (`jax.local_devices()`); `"1"`,
+    the first; `"auto"`, every device except on a CPU,
     where one device measured faster (each device compiles the fit, and one fit
     already keeps every core busy: docs/performance.md, "Batched fits")."""
-    devices = jax.devices()
+    devices = jax.local_devices()
     if choice == "auto":
         choice = "1" if jax.default_backend() == "cpu" else "all"
     if choice == "all":
@@ -166,6 +177,7 @@ def run_starts(
     initials: Sequence[dict[str, Any]],
     devices: Sequence | None = None,
     *,
+    indices: Sequence[int] | None = None,
     overrides: Callable[[int], dict[str, Any]] | None = None,
     callback: Callable[[int], Callable[[dict[str, Any]], None] | None] | None = None,
     on_done: Callable[[StartRun], None] | None = None,
@@ -179,8 +191,11 @@ def run_starts(
     - `initials`: one dict per start, initial values keyed by free parameter
       name (`FitSpec.with_initial`; `{}` is the spec's own start).
     - `devices`: the devices to use (default: every device of JAX's default
-      backend); each has one worker thread, which takes the next start not yet
-      taken until none is left.
+      backend that this process holds); each has one worker thread, which
+      takes the next start not yet taken until none is left.
+    - `indices`: each start's number in a larger batch (a process's share of
+      one, `deal`); default `0 .. len(initials) - 1`. `StartRun.index` and the
+      `i` of `overrides` and `callback` are these.
     - `overrides(i)`: keywords for `FitSpec.run` of start `i` (another solver,
       noise drawn per start, `uncertainty=False`).
     - `callback(i)`: the progress callback of start `i` (called in its worker
@@ -197,10 +212,14 @@ def run_starts(
     returns with `interrupted=True`; `on_done` is not called after it. An
     exception in a worker stops the batch and is raised here.
     """
-    devices = list(devices) if devices is not None else jax.devices()
+    devices = list(devices) if devices is not None else jax.local_devices()
     if not devices:
         raise ValueError("run_starts needs at least one device")
-    runs = [StartRun(i, dict(init)) for i, init in enumerate(initials)]
+    numbers = list(indices) if indices is not None else list(range(len(initials)))
+    if len(numbers) != len(initials):
+        raise ValueError(f"{len(numbers)} indices for {len(initials)} starts")
+    process = jax.process_index()
+    runs = [StartRun(k, dict(init), process=process) for k, init in zip(numbers, initials)]
     devices = devices[: max(1, min(len(devices), len(runs)))]
     todo: queue.SimpleQueue[int] = queue.SimpleQueue()
     for i in range(len(runs)):
@@ -228,8 +247,8 @@ def run_starts(
                         break
                     run = runs[i]
                     run.device = device_name(device)
-                    kw = dict(overrides(i)) if overrides is not None else {}
-                    inner = callback(i) if callback is not None else None
+                    kw = dict(overrides(run.index)) if overrides is not None else {}
+                    inner = callback(run.index) if callback is not None else None
                     kw["callback"] = stopping(inner)
                     run.result = local.with_initial(run.initial).run(**kw)
                     done.put(("done", i))
@@ -304,3 +323,70 @@ def spread(runs: Sequence[StartRun]) -> dict[str, dict[str, Any]]:
             "count": len(good),
         }
     return out
+
+
+def deal(count: int, processes: int, process: int) -> list[int]:
+    """The starts (of `0 .. count - 1`) that `process` of `processes` runs:
+    start k on process k % processes, so that every process's share differs by
+    at most one start and start 0 (the config's own) is process 0's."""
+    return list(range(process, count, processes))
+
+
+def _plain(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"{type(value).__name__} is not JSON")
+
+
+def pack_batch(batch: Batch) -> bytes:
+    """`batch` as bytes (`unpack_batch` rebuilds it): every result's fields as
+    JSON (floats exactly, NaN and infinities too), its parameter vector and
+    report images as arrays (an `.npz`; no pickle)."""
+    header, arrays = [], {}
+    for n, run in enumerate(batch.runs):
+        entry = dataclasses.asdict(dataclasses.replace(run, result=None))
+        r = run.result
+        if r is not None:
+            entry["result"] = {
+                k: getattr(r, k) for k in r.__dataclass_fields__ if k not in ("images", "x")
+            }
+            if r.x is not None:
+                arrays[f"{n}/x"] = np.asarray(r.x)
+            entry["images"] = []  # [target, kind, key], in the result's order
+            for name, im in r.images.items():
+                for kind, a in im.items():
+                    key = f"{n}/image/{len(entry['images'])}"
+                    arrays[key] = np.asarray(a)
+                    entry["images"].append([name, kind, key])
+        header.append(entry)
+    head = {
+        "runs": header,
+        "interrupted": batch.interrupted,
+        "wall_time": batch.wall_time,
+        "devices": batch.devices,
+    }
+    text = json.dumps(head, default=_plain).encode()
+    buffer = io.BytesIO()
+    np.savez(buffer, header=np.frombuffer(text, np.uint8), **arrays)
+    return buffer.getvalue()
+
+
+def unpack_batch(data: bytes) -> Batch:
+    """The `Batch` that `pack_batch` made `data` of."""
+    with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+        head = json.loads(npz["header"].tobytes())
+        runs = []
+        for n, entry in enumerate(head["runs"]):
+            fields = entry.pop("result")
+            where = entry.pop("images", [])
+            run = StartRun(**entry)
+            if fields is not None:
+                images: dict[str, dict[str, np.ndarray]] = {}
+                for name, kind, key in where:
+                    images.setdefault(name, {})[kind] = npz[key]
+                x = npz[f"{n}/x"] if f"{n}/x" in npz.files else None
+                run.result = FitResult(**fields, images=images, x=x)
+            runs.append(run)
+    return Batch(runs, head["interrupted"], head["wall_time"], head["devices"])
