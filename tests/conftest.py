@@ -52,6 +52,7 @@ SLOW_MODULES = frozenset(
         "test_fit.py",
         "test_fit_dispersion.py",
         "test_fit_fluorescence.py",
+        "test_fit_processes.py",
         "test_fit_spectral.py",
         "test_fit_starts.py",
         "test_fluorescence.py",

@@ -47,7 +47,7 @@ from spectralgrad.io import images as io
 if TYPE_CHECKING:
     from spectralgrad.fit.result import FitResult
 
-__all__ = ["run_fit", "summary"]
+__all__ = ["check_flags", "run_fit", "summary"]
 
 
 def _check_output_dir(path) -> pathlib.Path:
@@ -157,6 +157,23 @@ def _short(v) -> str:
     return f"{v:.6g}"
 
 
+_SHARED = "expected N > 1 with --coordinator: the processes share out the starts"
+
+
+def check_flags(args) -> int:
+    """`--starts` (returned) and `--seed`, and that several processes have
+    starts to share; checked before the processes join."""
+    count = getattr(args, "starts", 1)
+    if not isinstance(count, int) or count < 1:
+        raise ConfigError("--starts", "expected a positive integer", count)
+    if getattr(args, "coordinator", None) is not None and count == 1:
+        raise ConfigError("--starts", _SHARED, count)
+    seed = getattr(args, "seed", 0)
+    if not isinstance(seed, int) or seed < 0:
+        raise ConfigError("--seed", "expected a non-negative integer", seed)
+    return count
+
+
 def run_fit(args, overrides) -> int:
     """The `fit` command (see `cli.py`)."""
     import jax
@@ -179,16 +196,9 @@ def run_fit(args, overrides) -> int:
 def _prepare(args, overrides, progress, several: bool, writer: bool):
     """Every check before any work: the output folder (checked by the process
     that writes it), the flags, the fit config and the starts (`None`: one)."""
-    count = getattr(args, "starts", 1)
-    if not isinstance(count, int) or count < 1:
-        raise ConfigError("--starts", "expected a positive integer", count)
+    count = check_flags(args)
     if several and count == 1:
-        raise ConfigError(
-            "--starts", "expected N > 1 with --coordinator: the processes share out the starts", 1
-        )
-    seed = getattr(args, "seed", 0)
-    if not isinstance(seed, int) or seed < 0:
-        raise ConfigError("--seed", "expected a non-negative integer", seed)
+        raise ConfigError("--starts", _SHARED, 1)
     out = _check_output_dir(args.output) if writer else pathlib.Path(args.output)
     with progress.step(f"loading {args.config}"):
         spec = load_fit_config(args.config, overrides)
@@ -201,7 +211,7 @@ def _prepare(args, overrides, progress, several: bool, writer: bool):
         if args.max_steps < 1:
             raise ConfigError("--max-steps", "expected a positive integer", args.max_steps)
         kw["max_steps"] = args.max_steps
-    initials = draw_starts(spec, count, seed, "--starts") if count > 1 else None
+    initials = draw_starts(spec, count, args.seed, "--starts") if count > 1 else None
     return out, spec, kw, initials
 
 

@@ -279,6 +279,10 @@ def _run(args) -> int:
 
             warnings.showwarning = show_one_line  # a SceneWarning is one line on stderr
             show_cpu_devices()
+        if args.command == "fit":
+            from spectralgrad.cli.fit import check_flags
+
+            check_flags(args)  # before joining: a bad flag must not wait for the others
         distributed.join(args)
         enable_compilation_cache()
         if args.command == "render":
