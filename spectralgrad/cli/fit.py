@@ -179,6 +179,10 @@ def run_fit(args, overrides) -> int:
     import jax
 
     several = jax.process_count() > 1
+    if several:
+        # Every process must reach each collective below: Ctrl-C is only
+        # recorded, and the batch polls for it (and for the others' stop).
+        interrupt.hold()
     writer = distributed.writes_output()
     progress = Progress(args.quiet or not writer)
     try:
@@ -352,9 +356,7 @@ def _run_starts(args, spec, kw, progress, out, initials, writer: bool) -> int:
     if processes > 1:
         if interrupted:
             distributed.signal_stop()
-        # Ctrl-C from here is recorded: while this process waits it stops the
-        # others' fits, and the gather below completes on every process.
-        interrupt.hold()
+        # A Ctrl-C while this process waits for the others stops their fits.
         distributed.wait_for_all("starts", interrupt.requested)
         batch = _merged(distributed.gather_bytes(pack_batch(batch)), time.perf_counter() - begun)
         interrupted = interrupt.acknowledge() or interrupted or batch.interrupted
