@@ -6,8 +6,10 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import socket
 import subprocess
+import time
 
 import pytest
 
@@ -33,18 +35,24 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _two_processes(outputs, cwds, *args, timeout=300) -> list[tuple[int, str]]:
-    """`fit TINY ARGS` as processes 0 and 1 (output `outputs[i]`, working
-    folder `cwds[i]`); each one's exit code and standard error. Both are gone
-    when this returns, also when it fails."""
+def _two_processes(
+    outputs, cwds, *args, config=TINY, during=None, timeout=300
+) -> list[tuple[int, str]]:
+    """`fit CONFIG ARGS` as processes 0 and 1 (output `outputs[i]`, working
+    folder `cwds[i]`), `during(processes)` called once both have started;
+    each one's exit code and standard error. Both are gone when this returns,
+    also when it fails."""
     address = f"127.0.0.1:{_free_port()}"
     procs = []
+    # SIGINT at its default disposition in the children, as a terminal gives
+    # it (see subprocesses.spawn_cli).
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
-        for i in (1, 0):
+        for i in (0, 1):
             flags = ("--coordinator", address, "--num-processes", "2", "--process-id", str(i))
             procs.append(
                 subprocess.Popen(
-                    cli_command("fit", TINY, "-o", outputs[i], "--quiet", *args, *flags),
+                    cli_command("fit", config, "-o", outputs[i], "--quiet", *args, *flags),
                     cwd=cwds[i],
                     env=_env(),
                     stdout=subprocess.DEVNULL,
@@ -52,9 +60,13 @@ def _two_processes(outputs, cwds, *args, timeout=300) -> list[tuple[int, str]]:
                     text=True,
                 )
             )
+        signal.signal(signal.SIGINT, old)
+        if during is not None:
+            during(procs)
         ends = [p.communicate(timeout=timeout)[1] for p in procs]
-        return [(p.returncode, err) for p, err in zip(procs, ends)][::-1]
+        return [(p.returncode, err) for p, err in zip(procs, ends)]
     finally:
+        signal.signal(signal.SIGINT, old)
         for p in procs:
             if p.poll() is None:
                 p.kill()
@@ -154,3 +166,46 @@ def test_bad_output_on_process_0_stops_both_before_any_work(tmp_path):
     assert code0 == 2 and err0.strip().endswith("is a file; the fit writes a directory"), err0
     assert code1 == 2 and "--coordinator: another process stopped" in err1, err1
     assert sorted(p.name for p in tmp_path.iterdir()) == ["taken"]
+
+
+def test_ctrl_c_in_process_1_stops_both_and_process_0_writes(tmp_path):
+    # Tolerances of zero never terminate: the fits run until interrupted.
+    config = tmp_path / "forever.toml"
+    config.write_text(
+        f'scene = "{REPO / "tests" / "data" / "tiny_scene.toml"}"\n'
+        '[[targets]]\nname = "lamp"\n'
+        '[[free]]\npath = "lights.lamp.spectrum.center"\ninitial = 500.0\n'
+        "bounds = [480.0, 640.0]\n"
+        "[solver]\nrtol = 0.0\natol = 0.0\nmax_steps = 1000000000\npatience = 1000000000\n"
+    )
+    out, idle = tmp_path / "out", tmp_path / "idle"
+    idle.mkdir()
+    checkpoint = out / "start_0" / "result.json"
+
+    def interrupt_process_1(procs):
+        # Process 0's start is running (its checkpoint), and so, started with
+        # it, is process 1's.
+        deadline = time.monotonic() + 120
+        while not (checkpoint.exists() and "running" in checkpoint.read_text()):
+            assert time.monotonic() < deadline, "process 0 never checkpointed"
+            assert all(p.poll() is None for p in procs), [p.communicate() for p in procs]
+            time.sleep(0.2)
+        time.sleep(1.0)
+        procs[1].send_signal(signal.SIGINT)
+
+    ends = _two_processes(
+        [out, "out"], [REPO, idle], "--starts", "3", config=config, during=interrupt_process_1
+    )
+    (code0, err0), (code1, err1) = ends
+    assert code1 == 130 and "interrupted; process 0 writes" in err1, err1
+    assert code0 == 130 and f"interrupted; wrote the starts so far to {out}" in err0, err0
+    assert not any(idle.iterdir())
+    starts = json.loads((out / "starts.json").read_text())
+    assert starts["interrupted"] is True
+    status = {run["start"]: run["status"] for run in starts["runs"]}
+    # Start 0 ran on process 0, start 1 on process 1; start 2 never began.
+    assert status == {0: "interrupted", 1: "interrupted", 2: "not started"}, status
+    assert json.loads((out / "start_1" / "result.json").read_text())["interrupted"] is True
+    assert sorted(p.name for p in out.iterdir()) == [
+        "fit.png", "result.json", "start_0", "start_1", "starts.json"
+    ]  # fmt: skip
