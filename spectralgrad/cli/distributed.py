@@ -37,6 +37,7 @@ __all__ = [
     "signal_stop",
     "stop_signalled",
     "wait_for_all",
+    "leave",
 ]
 
 _STOP_KEY = "spectralgrad/stop"
@@ -181,3 +182,15 @@ def wait_for_all(name: str, stop_requested, poll: float = 0.1) -> None:
             signal_stop()
             signalled = True
         time.sleep(poll)
+
+
+def leave() -> None:
+    """Leave the processes that `join` joined, waiting for every one of them
+    (`jax.distributed.shutdown`, a barrier): process 0 holds the coordinator,
+    and a process that ends without leaving (exit 130 ends at once) makes the
+    others still connected abort. Alone, nothing."""
+    if _client() is None:
+        return
+    import jax
+
+    jax.distributed.shutdown()

@@ -341,17 +341,28 @@ def _run_starts(args, spec, kw, progress, out, initials, writer: bool) -> int:
         if processes > 1:
             where = f"{processes} processes ({len(mine)} here on {where})"
         print(f"{count} starts on {where}", flush=True)
-    begun = time.perf_counter()
-    batch = run_starts(
-        spec,
-        [initials[k] for k in mine],
-        devices,
-        indices=mine,
-        overrides=lambda i: kw,
-        callback=_checkpoints(out, spec, kw.get("max_steps", spec.max_steps)) if writer else None,
-        on_done=write if writer else None,
-        stop_requested=stop if processes > 1 else interrupt.requested,
-    )
+    checkpoints = _checkpoints(out, spec, kw.get("max_steps", spec.max_steps)) if writer else None
+    begun, failure = time.perf_counter(), None
+    try:
+        batch = run_starts(
+            spec,
+            [initials[k] for k in mine],
+            devices,
+            indices=mine,
+            overrides=lambda i: kw,
+            callback=checkpoints,
+            on_done=write if writer else None,
+            stop_requested=stop if processes > 1 else interrupt.requested,
+        )
+    except Exception as e:
+        if processes == 1:
+            raise
+        # The others stop too, and this process still takes part in the
+        # gather (its starts as not begun), then ends with its error.
+        distributed.signal_stop()
+        failure = e
+        runs = [StartRun(k, dict(initials[k]), process=jax.process_index()) for k in mine]
+        batch = Batch(runs, True, time.perf_counter() - begun, [])
     interrupted = interrupt.acknowledge() or batch.interrupted
     if processes > 1:
         if interrupted:
@@ -361,6 +372,8 @@ def _run_starts(args, spec, kw, progress, out, initials, writer: bool) -> int:
         batch = _merged(distributed.gather_bytes(pack_batch(batch)), time.perf_counter() - begun)
         interrupted = interrupt.acknowledge() or interrupted or batch.interrupted
     best = best_start(batch.runs)
+    if failure is not None and not writer:
+        raise failure
     if not writer:
         if interrupted:
             print("spectralgrad: interrupted; process 0 writes the starts so far", file=sys.stderr)
@@ -374,6 +387,8 @@ def _run_starts(args, spec, kw, progress, out, initials, writer: bool) -> int:
         if best is not None:
             write_report(best.result, out)
         write_json(out / "starts.json", _starts_json(batch, best, args.seed, processes))
+    if failure is not None:
+        raise failure
     if not args.quiet:
         if best is not None:
             print(f"best: start {best.index}")

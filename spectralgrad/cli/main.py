@@ -263,6 +263,8 @@ def main(argv=None) -> int:
     try:
         return _run(args)
     finally:
+        if "jax" in sys.modules:
+            distributed.leave()
         restore()
 
 
