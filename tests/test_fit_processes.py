@@ -11,9 +11,12 @@ import socket
 import subprocess
 import time
 
+import numpy as np
 import pytest
 
 from spectralgrad.cli import main as cli
+from spectralgrad.fit.result import FitResult
+from spectralgrad.fit.starts import Batch, StartRun, deal, pack_batch, unpack_batch
 from tests.subprocesses import REPO, cli_command
 
 TINY = REPO / "tests" / "data" / "fit_tiny.toml"
@@ -209,3 +212,36 @@ def test_ctrl_c_in_process_1_stops_both_and_process_0_writes(tmp_path):
     assert sorted(p.name for p in out.iterdir()) == [
         "fit.png", "result.json", "start_0", "start_1", "starts.json"
     ]  # fmt: skip
+
+
+def test_a_batch_packs_into_bytes_and_back_exactly():
+    assert deal(5, 2, 0) == [0, 2, 4] and deal(5, 2, 1) == [1, 3] and deal(1, 3, 2) == []
+    fields = {name: None for name in FitResult.__dataclass_fields__}
+    fields.update(
+        parameters=["a"], initial={"a": 0.1}, values={"a": [0.3, 1e-300]},
+        truth={"a": 0.3}, error={}, tolerance={}, within_tolerance=False, bounds={},
+        converged=False, result="r", message="m", interrupted=True, steps=2,
+        loss=float("nan"), loss_history=[np.float32(1.5), float("inf")], stage_history=[0, 0],
+        stages=[{"residual": "pixel"}], solver="s", wall_time=0.5, first_step_time=0.25,
+        targets=["t", "u"], x=np.array([0.1, 0.2]),
+        images={
+            "t": {"target": np.ones((2, 3, 3), np.float32), "fitted": np.zeros((2, 3, 3))},
+            "u": {"initial": np.arange(4.0).reshape(2, 2)},
+        },
+    )  # fmt: skip
+    result = FitResult(**fields)
+    runs = [StartRun(3, {"a": 0.2}, "cpu:2048", result, 1), StartRun(5, {}, None, None, 1)]
+    back = unpack_batch(pack_batch(Batch(runs, True, 1.5, ["cpu:2048"])))
+    assert back.interrupted is True and back.wall_time == 1.5 and back.devices == ["cpu:2048"]
+    (one, two) = back.runs
+    assert (two.index, two.result, two.process, two.initial) == (5, None, 1, {})
+    assert (one.index, one.device, one.process, one.initial) == (3, "cpu:2048", 1, {"a": 0.2})
+    assert json.dumps(one.result.to_json()) == json.dumps(result.to_json())
+    assert np.array_equal(one.result.x, result.x)
+    assert [(k, list(v)) for k, v in one.result.images.items()] == [
+        ("t", ["target", "fitted"]), ("u", ["initial"])
+    ]  # fmt: skip
+    for name, im in result.images.items():
+        for kind, a in im.items():
+            b = one.result.images[name][kind]
+            assert b.dtype == a.dtype and np.array_equal(a, b)
