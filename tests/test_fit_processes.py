@@ -171,6 +171,8 @@ def test_bad_output_on_process_0_stops_both_before_any_work(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["taken"]
 
 
+# About 27 s of two processes compiling and fitting: `make test-all` runs it.
+@pytest.mark.expensive
 def test_ctrl_c_in_process_1_stops_both_and_process_0_writes(tmp_path):
     # Tolerances of zero never terminate: the fits run until interrupted.
     config = tmp_path / "forever.toml"
