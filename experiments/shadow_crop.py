@@ -7,7 +7,8 @@ Renders `configs/room.toml` (what `make demo` renders) with
 the default `true`, crops each around the floor shadows of the yellow and the
 blue cube, magnifies the crops 4x (nearest neighbour, so every pixel is a
 4 x 4 block) and writes them side by side: texel shadows left, pixel shadows
-right. Prints how many pixels differ between the two renders.
+right. Prints how many pixels differ between the two renders, and how many
+trace their own shadow rays (`compose.shadow_edge_pixels`).
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ def main(argv=None):
     from PIL import Image
 
     import spectralgrad as sg
+    from spectralgrad.passes import compose
     from spectralgrad.spectra import observer
 
     images = {}
@@ -40,6 +42,11 @@ def main(argv=None):
         images[rule] = observer.to_uint8(np.asarray(sg.render(scene)))
     moved = np.any(images[True] != images[False], axis=-1)
     print(f"pixels that differ in 8-bit sRGB: {int(moved.sum())} of {moved.size}")
+    edges = compose.shadow_edge_pixels(scene)
+    print(
+        f"pixels that trace their own shadow rays: {int(edges.sum())} of {edges.size}"
+        f" ({100 * edges.mean():.1f} %)"
+    )
     gap = 8
     rows = []
     for left, top, w, h in CROPS:

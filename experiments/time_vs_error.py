@@ -91,8 +91,13 @@ def sweeps(scene, quick: bool) -> tuple[dict, list[dict]]:
     # Every pixel supersampled, not only those at edges (what `adaptive` saves).
     grid.append({"render.adaptive_supersampling": False})
     grid.append({"render.width": w // 2, "render.height": h // 2})
-    for density, ss in ((10.0, 1), (20.0, 1), (40.0, 2), (40.0, 3)):
+    for density, ss in ((10.0, 1), (20.0, 1), (10.0, 3), (40.0, 2), (40.0, 3)):
         grid.append({"render.texel_density": density, "render.supersampling": ss})
+    if s.pixel_shadows:
+        # Shadows from the texels alone (what pixel shadows buy), at the
+        # defaults and at finer texels.
+        for density in (default["render.texel_density"], 20.0, 40.0):
+            grid.append({"render.pixel_shadows": False, "render.texel_density": density})
     if has_beams:
         beams = scene.config.get("beams", {})
         for name, b in beams.items():

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 import spectralgrad as sg
+from spectralgrad.passes import compose
 from spectralgrad.scene.describe import passes as scene_passes
 
 from .helpers import central_difference, plane_scene, sparse_camera
@@ -159,6 +160,21 @@ def test_image_is_bit_identical_away_from_shadow_edges():
     np.testing.assert_array_equal(images["on"][far], images["off"][far])
     # And the rule changed the pixels at the edges.
     assert np.any(images["on"][near] != images["off"][near])
+
+
+def test_shadow_edge_pixels_are_the_pixels_the_rule_changes():
+    # One ray per pixel (no supersampling): a pixel whose colour the rule
+    # changes traced its own shadow rays; the flagged band is wider than the
+    # changed pixels (every ray whose texels are near an edge is flagged).
+    images = _images(False)
+    edges = compose.shadow_edge_pixels(sg.load_scene(_config()))
+    assert edges.shape == (SIZE, SIZE) and edges.dtype == bool
+    changed = np.any(images["on"] != images["off"], axis=-1)
+    assert changed.sum() > 20
+    assert not np.any(changed & ~edges)
+    assert edges.sum() > changed.sum()
+    with pytest.raises(ValueError, match="render.pixel_shadows"):
+        compose.shadow_edge_pixels(sg.load_scene(_config(**{"render.pixel_shadows": False})))
 
 
 def test_pixel_shadows_false_is_the_texel_rule_and_info_says_which():

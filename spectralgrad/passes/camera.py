@@ -487,6 +487,27 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded, tiling: Tili
     return image.reshape(height, grid, width, grid, image.shape[-1]).mean(axis=(1, 3))
 
 
+def shadow_edges(structure, data, params, world, lightmap, folded, tiling: Tiling = DEFAULT_TILING):
+    """(H, W) bool: the pixels whose centre ray sees a `Lightmap.near_edge`
+    cell, the rays that trace their own shadow rays (`render.pixel_shadows`;
+    with supersampling, each of those pixels' rays does). The pinhole pass's
+    first loop without its shading, for diagnostics."""
+    if not structure.pixel_shadows:
+        raise ValueError("shadow_edges: the scene has no pixel shadows (render.pixel_shadows)")
+    tiles = Tiles(structure.width, structure.height, tiling.tile)
+    dtype = world.tri.dtype
+
+    def xy(ray):
+        col, row = tiles.col_row(ray)
+        return col.astype(dtype) + 0.5, row.astype(dtype) + 0.5
+
+    shade = _pinhole_shader(structure, data, params, world, lightmap, folded, tiles.per, False)
+    _, (_, flag) = _run_blocks(
+        shade, tiles, structure.chunk, xy, tiling.chunks_per_block, structure.devices
+    )
+    return tiles.to_grid(flag)
+
+
 def _refined_pixels(structure, data, params, world, tiles: Tiles, order: _ZOrder, hit, flag):
     """(n,) in slot order: the pixels the adaptive pass supersamples.
 

@@ -18,7 +18,7 @@ import numpy as np
 from spectralgrad.config.checks import check_params
 from spectralgrad.geometry.world import build_world
 from spectralgrad.passes.beams import beam_light, check_dark_bins
-from spectralgrad.passes.camera import camera_pass
+from spectralgrad.passes.camera import camera_pass, shadow_edges
 from spectralgrad.passes.devices import on_devices
 from spectralgrad.passes.lightmap import Lightmap, compute_lightmap
 from spectralgrad.passes.tiles import DEFAULT_TILING, Tiling
@@ -36,6 +36,7 @@ __all__ = [
     "make_renderer",
     "light_scene",
     "render_camera",
+    "shadow_edge_pixels",
 ]
 
 
@@ -223,3 +224,22 @@ def render_camera(scene, params=None, lit: Lightmap | None = None, tiling: Tilin
     if tiling is None:
         return camera_jit(scene.structure, scene.data, params, lit)
     return camera_jit(scene.structure, scene.data, params, lit, tiling=tiling)
+
+
+def shadow_edge_pixels(scene, params=None, lit: Lightmap | None = None) -> np.ndarray:
+    """(H, W) bool: the pixels that trace their own shadow rays
+    (`render.pixel_shadows`; `camera.shadow_edges`), for diagnostics. A
+    `ValueError` if the scene has none (glass, no lights, or the rule off)."""
+    st = scene.structure
+    if not st.pixel_shadows:
+        raise ValueError(
+            "shadow_edge_pixels: the scene has no pixel shadows (render.pixel_shadows)"
+        )
+    params = scene.params if params is None else params
+    lit = light_scene(scene, params) if lit is None else lit
+
+    def run(data, params, lightmap):
+        world, folded = prepare(st, data, params)
+        return shadow_edges(st, data, params, world, lightmap, folded)
+
+    return np.asarray(jax.jit(run)(scene.data, params, lit))
