@@ -8,6 +8,7 @@ values spectralgrad uses. The smoke run needs Mitsuba and is skipped without it.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 import pathlib
@@ -168,7 +169,11 @@ def test_relative_rmse():
 
 @pytest.mark.slow
 def test_quick_run(tmp_path):
-    pytest.importorskip("mitsuba")
+    # Not importorskip: importing mitsuba before `vs_mitsuba` has pointed
+    # DRJIT_LIBLLVM_PATH at libLLVM 19 loads the system's default libLLVM,
+    # which aborts the process.
+    if importlib.util.find_spec("mitsuba") is None:
+        pytest.skip("mitsuba is not installed")
     results = vm.main(["--quick", "--out", str(tmp_path)])
     assert {"vs_mitsuba.json", "vs_mitsuba_plot.png", "vs_mitsuba_images.png"} <= {
         p.name for p in tmp_path.iterdir()
