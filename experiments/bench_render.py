@@ -268,8 +268,18 @@ def grad_case(args) -> None:
         "forward_warm_s": forward_warm,
         "grad_over_forward": grad_warm / forward_warm,
         "peak_rss_mib": peak,
+        # XLA's own count of the gradient's temporary buffers, for comparison with the peak
+        "grad_temp_mib": _temp_mib(compiled),
     }
     print(json.dumps(row))
+
+
+def _temp_mib(compiled):
+    """The compiled program's temporary buffers in MiB (None where the backend does not say)."""
+    try:
+        return compiled.memory_analysis().temp_size_in_bytes / 2**20
+    except Exception:  # backends without a memory analysis
+        return None
 
 
 if __name__ == "__main__":

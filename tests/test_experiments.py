@@ -26,6 +26,21 @@ def test_time_vs_error_quick(tmp_path, capsys):
     assert (tmp_path / "time_vs_error_room.png").stat().st_size > 1000
 
 
+def test_bench_render_grad_small(tmp_path, capsys):
+    # One case in its own subprocess, as `--grad` runs every case.
+    out_json = tmp_path / "grad.json"
+    load("bench_render").main(
+        [ROOM, "--grad", "--cases", "full", "--json", str(out_json), "--repeats", "1"]
+        + ["--width", "24", "--height", "16", "--set", "render.texel_density=2"]
+    )
+    row = json.loads(out_json.read_text())["full"]
+    assert row["image"] == "24x16"
+    assert row["grad_first_s"] >= row["grad_compile_s"] > 0
+    assert row["grad_warm_s"] > 0 and row["forward_warm_s"] > 0
+    assert row["peak_rss_mib"] > 100 and row["grad_temp_mib"] > 0
+    assert "grad_over_forward" in capsys.readouterr().out
+
+
 def test_bench_render_small(tmp_path, capsys):
     out_json = tmp_path / "bench.json"
     load("bench_render").main(
