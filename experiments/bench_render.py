@@ -217,9 +217,8 @@ def grad_case(args) -> None:
     st, data, params = scene.structure, scene.data, scene.params
     rng = np.random.default_rng(0)
     # Data, weights and lit textures are arguments, as a fit passes them
-    # (`fit.residuals`): closed over, they would be constants in the program,
-    # which compiles slower (23 against 17 s for the room's gradient at
-    # 640 x 480, measured 2026-12-18 on the 2-core Xeon) and is not what a fit runs.
+    # (`fit.residuals`): closed over, they would be constants of the program,
+    # which XLA compiles with them (slower), and which is not what a fit runs.
     fixed = None
     if args.grad_case == "lightmap":
         shape = jax.eval_shape(functools.partial(renderer.lightmap_pass, st), data, params)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import pathlib
 import signal
+import socket
 import subprocess
 import sys
 
@@ -21,6 +22,19 @@ def cli_env() -> dict:
     return dict(os.environ, JAX_PLATFORMS="cpu")
 
 
+def process_env(devices: int = 1) -> dict:
+    """`cli_env` for one of several processes (`--coordinator`): `devices`
+    CPU devices, no compilation cache (each process compiles its own)."""
+    return dict(cli_env(), SPECTRALGRAD_XLA_CACHE="off", SPECTRALGRAD_CPU_DEVICES=str(devices))
+
+
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 (for a coordinator)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 def run_cli(*args, cwd=REPO, timeout=600, **kw) -> subprocess.CompletedProcess:
     """Run `spectralgrad ARGS` to the end, its text output captured."""
     return subprocess.run(
@@ -34,17 +48,19 @@ def run_cli(*args, cwd=REPO, timeout=600, **kw) -> subprocess.CompletedProcess:
     )
 
 
-def spawn_cli(*args, **kw) -> subprocess.Popen:
+def spawn_cli(*args, env=None, **kw) -> subprocess.Popen:
     """Start `spectralgrad ARGS` with SIGINT at its default disposition.
 
     A shell without job control starts background jobs with SIGINT ignored,
     and an ignored disposition is inherited, so Python in the child would
     install no KeyboardInterrupt handler. A Python-level handler here is
     reset to the default by exec, which is what a terminal gives the child.
-    (No preexec_fn: forking a process that runs JAX threads warns.)"""
+    (No preexec_fn: forking a process that runs JAX threads warns.) `env`:
+    the child's environment (default `cli_env()`)."""
     old = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
-        return subprocess.Popen(cli_command(*args), env=cli_env(), text=True, **kw)
+        env = cli_env() if env is None else env
+        return subprocess.Popen(cli_command(*args), env=env, text=True, **kw)
     finally:
         signal.signal(signal.SIGINT, old)
 

@@ -3,38 +3,21 @@ equals the one-process render on as many devices, and process 0 alone writes."""
 
 from __future__ import annotations
 
-import os
-import socket
 import subprocess
 
 import numpy as np
 import pytest
 
-from tests.subprocesses import REPO, cli_command, run_cli
+from tests.subprocesses import REPO, cli_command, free_port, process_env, run_cli
 
 pytestmark = pytest.mark.slow
 
 SIZE = ("--width", "160", "--height", "120")
 
 
-def _env(devices: int) -> dict:
-    return dict(
-        os.environ,
-        JAX_PLATFORMS="cpu",
-        SPECTRALGRAD_XLA_CACHE="off",
-        SPECTRALGRAD_CPU_DEVICES=str(devices),
-    )
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_two_processes_render_the_one_process_image(tmp_path):
     out = tmp_path / "two.npy"
-    address = f"127.0.0.1:{_free_port()}"
+    address = f"127.0.0.1:{free_port()}"
     procs = [
         subprocess.Popen(
             cli_command(
@@ -51,7 +34,7 @@ def test_two_processes_render_the_one_process_image(tmp_path):
                 str(i),
             ),
             cwd=REPO,
-            env=_env(1),
+            env=process_env(1),
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
@@ -66,7 +49,7 @@ def test_two_processes_render_the_one_process_image(tmp_path):
         done = subprocess.run(
             cli_command("render", "configs/room.toml", *SIZE, "-o", tmp_path / name),
             cwd=REPO,
-            env=_env(devices),
+            env=process_env(devices),
             capture_output=True,
             text=True,
             timeout=600,

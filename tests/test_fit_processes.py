@@ -5,9 +5,7 @@ alone writes what a one-process batch writes."""
 from __future__ import annotations
 
 import json
-import os
 import signal
-import socket
 import subprocess
 import time
 
@@ -17,25 +15,10 @@ import pytest
 from spectralgrad.cli import main as cli
 from spectralgrad.fit.result import FitResult
 from spectralgrad.fit.starts import Batch, StartRun, deal, pack_batch, unpack_batch
-from tests.subprocesses import REPO, cli_command
+from tests.subprocesses import REPO, cli_command, free_port, process_env, spawn_cli
 
 TINY = REPO / "tests" / "data" / "fit_tiny.toml"
 TIMES = ("wall_time", "first_step_time")
-
-
-def _env() -> dict:
-    return dict(
-        os.environ,
-        JAX_PLATFORMS="cpu",
-        SPECTRALGRAD_XLA_CACHE="off",
-        SPECTRALGRAD_CPU_DEVICES="1",
-    )
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _two_processes(
@@ -45,31 +28,31 @@ def _two_processes(
     folder `cwds[i]`), `during(processes)` called once both have started;
     each one's exit code and standard error. Both are gone when this returns,
     also when it fails."""
-    address = f"127.0.0.1:{_free_port()}"
+    address = f"127.0.0.1:{free_port()}"
     procs = []
-    # SIGINT at its default disposition in the children, as a terminal gives
-    # it (see subprocesses.spawn_cli).
-    old = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         for i in (0, 1):
             flags = ("--coordinator", address, "--num-processes", "2", "--process-id", str(i))
             procs.append(
-                subprocess.Popen(
-                    cli_command("fit", config, "-o", outputs[i], "--quiet", *args, *flags),
+                spawn_cli(
+                    "fit",
+                    config,
+                    "-o",
+                    outputs[i],
+                    "--quiet",
+                    *args,
+                    *flags,
                     cwd=cwds[i],
-                    env=_env(),
+                    env=process_env(1),
                     stdout=subprocess.DEVNULL,
                     stderr=subprocess.PIPE,
-                    text=True,
                 )
             )
-        signal.signal(signal.SIGINT, old)
         if during is not None:
             during(procs)
         ends = [p.communicate(timeout=timeout)[1] for p in procs]
         return [(p.returncode, err) for p, err in zip(procs, ends)]
     finally:
-        signal.signal(signal.SIGINT, old)
         for p in procs:
             if p.poll() is None:
                 p.kill()
@@ -106,7 +89,7 @@ def test_two_processes_write_the_one_process_batch(tmp_path):
     alone = subprocess.Popen(
         cli_command("fit", TINY, "-o", one, "--quiet", "--starts", "3", "--seed", "4"),
         cwd=REPO,
-        env=_env(),
+        env=process_env(1),
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,

@@ -186,7 +186,7 @@ def run_fit(args, overrides) -> int:
     writer = distributed.writes_output()
     progress = Progress(args.quiet or not writer)
     try:
-        out, spec, kw, initials = _prepare(args, overrides, progress, several, writer)
+        out, spec, kw, initials = _prepare(args, overrides, progress, writer)
     except BaseException:
         distributed.agree(False)  # the other processes stop too
         raise
@@ -197,12 +197,10 @@ def run_fit(args, overrides) -> int:
     return _run_one(args, spec, kw, progress, out)
 
 
-def _prepare(args, overrides, progress, several: bool, writer: bool):
+def _prepare(args, overrides, progress, writer: bool):
     """Every check before any work: the output folder (checked by the process
     that writes it), the flags, the fit config and the starts (`None`: one)."""
     count = check_flags(args)
-    if several and count == 1:
-        raise ConfigError("--starts", _SHARED, 1)
     out = _check_output_dir(args.output) if writer else pathlib.Path(args.output)
     with progress.step(f"loading {args.config}"):
         spec = load_fit_config(args.config, overrides)

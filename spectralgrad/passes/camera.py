@@ -441,19 +441,12 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded, tiling: Tili
         return _pinhole_shader(structure, data, params, world, lightmap, folded, cull, trace)
 
     grid = 1 if adaptive else ss  # rays per pixel along each axis in the first loop
-    tiles = Tiles(width * grid, height * grid, tiling.tile)
-
-    def xy(ray):
-        col, row = tiles.col_row(ray)
-        return (col.astype(dtype) + 0.5) / grid, (row.astype(dtype) + 0.5) / grid
-
     # With the sparse loop, shadow-edge rays are shaded again (below: with the
     # supersampled pixels, or in a loop of their own); otherwise a tile with
     # one traces them in place.
     sparse = structure.sparse_camera
-    first = shader(tiles.per, not sparse)
-    rgb, (hit, flag) = _run_blocks(
-        first, tiles, structure.chunk, xy, tiling.chunks_per_block, structure.devices
+    tiles, rgb, (hit, flag) = _first_loop(
+        structure, data, params, world, lightmap, folded, tiling, grid, not sparse
     )
     if adaptive or (sparse and structure.pixel_shadows):
         order = _ZOrder(tiles)
@@ -487,23 +480,30 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded, tiling: Tili
     return image.reshape(height, grid, width, grid, image.shape[-1]).mean(axis=(1, 3))
 
 
-def shadow_edges(structure, data, params, world, lightmap, folded, tiling: Tiling = DEFAULT_TILING):
-    """(H, W) bool: the pixels whose centre ray sees a `Lightmap.near_edge`
-    cell, the rays that trace their own shadow rays (`render.pixel_shadows`;
-    with supersampling, each of those pixels' rays does). The pinhole pass's
-    first loop without its shading, for diagnostics."""
-    if not structure.pixel_shadows:
-        raise ValueError("shadow_edges: the scene has no pixel shadows (render.pixel_shadows)")
-    tiles = Tiles(structure.width, structure.height, tiling.tile)
+def _first_loop(structure, data, params, world, lightmap, folded, tiling: Tiling, grid, trace):
+    """The pinhole pass's first loop: `grid x grid` rays per pixel in tiles
+    (`_run_blocks`), tracing shadow-edge rays' own shadow rays with `trace`.
+    **Returns:** `(tiles, rgb, (hit, flag))`."""
+    tiles = Tiles(structure.width * grid, structure.height * grid, tiling.tile)
     dtype = world.tri.dtype
 
     def xy(ray):
         col, row = tiles.col_row(ray)
-        return col.astype(dtype) + 0.5, row.astype(dtype) + 0.5
+        return (col.astype(dtype) + 0.5) / grid, (row.astype(dtype) + 0.5) / grid
 
-    shade = _pinhole_shader(structure, data, params, world, lightmap, folded, tiles.per, False)
-    _, (_, flag) = _run_blocks(
-        shade, tiles, structure.chunk, xy, tiling.chunks_per_block, structure.devices
+    shade = _pinhole_shader(structure, data, params, world, lightmap, folded, tiles.per, trace)
+    out = _run_blocks(shade, tiles, structure.chunk, xy, tiling.chunks_per_block, structure.devices)
+    return (tiles, *out)
+
+
+def shadow_edges(structure, data, params, world, lightmap, folded, tiling: Tiling = DEFAULT_TILING):
+    """(H, W) bool: the pixels whose centre ray sees a `Lightmap.near_edge`
+    cell, the rays that trace their own shadow rays (with supersampling, each
+    of those pixels' rays does). The pinhole pass's first loop at one ray per
+    pixel, for diagnostics; `structure.pixel_shadows` must be on
+    (`compose.shadow_edge_pixels` checks it)."""
+    tiles, _, (_, flag) = _first_loop(
+        structure, data, params, world, lightmap, folded, tiling, 1, False
     )
     return tiles.to_grid(flag)
 
@@ -760,12 +760,6 @@ def _frame(structure, data, params, world, lightmap, folded) -> _Frame:
     layout = _texture_layout(structure, data)
     table = lightmap.table(film.response)  # C + L rows of (X,): output channels, visibility
     nc, n_lights = film.channels, structure.light_count
-    # Visibility (binary shadow rays) and `near_edge` are constant in every
-    # parameter: without a cotangent, the loops that read them add none.
-    table = tuple(
-        jax.lax.stop_gradient(row) if nc <= r < nc + n_lights or r == nc + 2 * n_lights else row
-        for r, row in enumerate(table)
-    )
     m_t = data["tri_material"]
     specular = structure.any_specular and n_lights > 0
     per_tri = {}

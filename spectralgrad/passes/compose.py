@@ -237,9 +237,15 @@ def shadow_edge_pixels(scene, params=None, lit: Lightmap | None = None) -> np.nd
         )
     params = scene.params if params is None else params
     lit = light_scene(scene, params) if lit is None else lit
+    return np.asarray(_shadow_edges_jit(st, scene.data, params, lit))
 
+
+def _shadow_edges(structure, data, params, lightmap):
     def run(data, params, lightmap):
-        world, folded = prepare(st, data, params)
-        return shadow_edges(st, data, params, world, lightmap, folded)
+        world, folded = prepare(structure, data, params)
+        return shadow_edges(structure, data, params, world, lightmap, folded)
 
-    return np.asarray(jax.jit(run)(scene.data, params, lit))
+    return on_devices(run, structure.devices)(data, params, lightmap)
+
+
+_shadow_edges_jit = jax.jit(_shadow_edges, static_argnums=0)

@@ -67,15 +67,21 @@ class Lightmap(NamedTuple):
         Each row is an array of its own, not a row of one (C + L, X) array:
         under `jax.grad`, a loop that reads the rows adds each iteration's
         cotangent into them in place (a scatter-add), where rows of one array
-        add a dense (C + L, X) cotangent per iteration (`docs/performance.md`,
-        "Gradients").
+        add a dense (C + L, X) cotangent per iteration (`docs/gradients.md`).
+        The visibility and `near_edge` rows are `stop_gradient`: binary (shadow
+        rays), their derivative is zero, and without a cotangent the loops that
+        read them add none.
         """
-        if self.planar is not None:
-            return self.planar
-        rows = [*Film(xyz_to_rgb).rows(self.xyz), *self.visibility.T]
-        if self.unshadowed is not None:  # C + 2L + 1 rows: then `unshadowed`, `near_edge`
-            rows += [*self.unshadowed.T, self.near_edge]
-        return tuple(rows)
+        rows = self.planar
+        if rows is None:
+            rows = [*Film(xyz_to_rgb).rows(self.xyz), *self.visibility.T]
+            if self.unshadowed is not None:  # C + 2L + 1 rows: then `unshadowed`, `near_edge`
+                rows += [*self.unshadowed.T, self.near_edge]
+        n_lights = self.visibility.shape[1]
+        extra = n_lights + 1 if self.unshadowed is not None else 0
+        colour = len(rows) - n_lights - extra  # C
+        fixed = set(range(colour, colour + n_lights)) | ({len(rows) - 1} if extra else set())
+        return tuple(jax.lax.stop_gradient(r) if i in fixed else r for i, r in enumerate(rows))
 
 
 def light_factors(
