@@ -576,8 +576,8 @@ def shade_sparse(
     of about the square root of their number, each group under a `lax.cond`
     too: under `jax.grad`, every skipped `lax.cond` adds a dense cotangent of
     each lit-texture row it reads (a zero array the size of the table), so
-    a group skipped whole adds one, not one per block (the room's gradient
-    at 640 x 480: 75 blocks in 9 groups). `positions(p)` gives the
+    a group skipped whole adds one, not one per block: about 2 sqrt(B) dense
+    cotangents for B blocks instead of B. `positions(p)` gives the
     (entries, rays) pixel positions of the rays of entries `p`. With
     `devices`, each device runs every `devices`-th block (`devices.split_map`).
 
