@@ -136,3 +136,18 @@ def test_bench_devices_one_case(tmp_path, capsys):
     assert row["one_device_ms"] > 0 and row["all_devices_ms"] > 0
     assert math.isclose(row["speedup"], row["one_device_ms"] / row["all_devices_ms"])
     assert "prism lightmap+beams" in capsys.readouterr().out
+
+
+def test_estimated_peak_memory_is_above_a_real_render(capsys):
+    """`info`'s estimate against the peak RSS of `spectralgrad render` on a
+    fresh compile (`experiments/bench_memory.py`), for the room at 40 texels
+    per unit, where the lit textures' arrays are most of the peak above the
+    runtime: an estimate below the real peak would let `check_memory` pass a
+    render that runs out of memory, and one far above it refuses renders that fit."""
+    from experiments import bench_memory
+
+    estimate, peak, code = bench_memory.measure(
+        "configs/room.toml", ["--set", "render.texel_density=40"]
+    )
+    assert code == 0 and peak > 500, (estimate, peak, code)
+    assert peak < estimate < 2 * peak, (estimate, peak)

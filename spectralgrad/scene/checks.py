@@ -151,8 +151,24 @@ def check_memory(structure: Structure) -> None:
         )
 
 
+# The estimate's parts, from `python -m experiments.bench_memory` (2026-12-18,
+# 2-core Xeon, the persistent XLA cache off): a render's peak RSS is at least
+# about 510 MiB for the smallest scene (Python, JAX and XLA, and compiling
+# the passes), up to about 1 GiB where its programs are large (fluorescence,
+# exact direct light); above that it grows by about 3.6x the lit textures'
+# arrays counted below (the room at 40 texels per unit, or supersampling 4)
+# and by about 1.5x the camera's (the room at 3840 x 2160). The factors round
+# those up, so that the estimate stays above the peak.
+RUNTIME_BYTES = 1 << 30
+TEXEL_FACTOR = 4
+CAMERA_FACTOR = 2
+
+
 def estimated_peak_bytes(structure: Structure) -> int:
-    """A rough upper estimate of peak memory of one render (for `info`)."""
+    """A rough upper estimate of the peak memory of one render from the
+    command line (for `info` and `check_memory`): the runtime and compiling
+    (`RUNTIME_BYTES`), then the passes' arrays, each by a factor measured
+    against real renders (`experiments/bench_memory.py`)."""
     item = np.dtype(structure.dtype).itemsize
     n, lights = structure.grid.bins, structure.light_count
     texels = structure.texel_count
@@ -167,4 +183,5 @@ def estimated_peak_bytes(structure: Structure) -> int:
         r * s * len(o.traced_bins(b, n)) * (bounces + 4) * 16 * item
         for b, (r, s, bounces) in enumerate(zip(o.beam_rays, o.beam_samples, o.beam_bounces))
     )
-    return int(lightmap + camera + spectra + tris + beams + 64 * 2**20)
+    arrays = TEXEL_FACTOR * lightmap + CAMERA_FACTOR * (camera + spectra + tris + beams)
+    return int(arrays + RUNTIME_BYTES)

@@ -1,0 +1,94 @@
+"""`info`'s estimated peak memory against the peak RSS a render really reaches.
+
+    .venv/bin/python -m experiments.bench_memory
+    .venv/bin/python -m experiments.bench_memory configs/room.toml --set render.texel_density=40
+
+Each case runs `spectralgrad info` for the estimate, then `spectralgrad render`
+in a fresh subprocess with the persistent XLA cache off (as on a fresh
+machine: the render compiles its programs, and compiling is part of the peak),
+and prints the estimate, the child's peak RSS and their ratio. With no config,
+every scene config in `configs/` at its own size, and the room at larger
+images, supersampling and texel densities. The estimate is meant to be an
+upper bound: a ratio below 1 is an estimate too low (the render could pass
+the memory check and still run out).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import pathlib
+import re
+import subprocess
+import sys
+import tempfile
+
+from experiments.render_all import scene_configs
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+CLI = [sys.executable, "-m", "spectralgrad"]
+ROOM = "configs/room.toml"
+ROOM_CASES = (
+    ("room 1920x1080", ["--set", "render.width=1920", "--set", "render.height=1080"]),
+    ("room 3840x2160", ["--set", "render.width=3840", "--set", "render.height=2160"]),
+    ("room supersampling 4", ["--set", "render.supersampling=4"]),
+    ("room 40 texels per unit", ["--set", "render.texel_density=40"]),
+)
+
+
+def measure(config: str, sets: list[str]) -> tuple[int, float, int]:
+    """`(estimate MiB, peak RSS MiB, render's exit code)` of one case."""
+    env = {**os.environ, "SPECTRALGRAD_XLA_CACHE": "off"}
+    info = subprocess.run(
+        [*CLI, "info", config, *sets], capture_output=True, text=True, env=env, cwd=ROOT
+    )
+    found = re.search(r"estimated peak memory: ([\d.]+) (MiB|GiB)", info.stdout)
+    if info.returncode or not found:
+        raise SystemExit(f"{config}: info failed: {info.stderr.strip()}")
+    estimate = float(found.group(1)) * (1024 if found.group(2) == "GiB" else 1)
+    with tempfile.TemporaryDirectory() as tmp:
+        # One child at a time, so RUSAGE_CHILDREN's maximum is this child's.
+        code = subprocess.run(
+            [sys.executable, "-c", _CHILD, *CLI, "render", config, *sets, "-o", f"{tmp}/x.npy"],
+            capture_output=True,
+            text=True,
+            env=env,
+            cwd=ROOT,
+        )
+        peak = float(code.stdout.strip().splitlines()[-1]) if code.stdout.strip() else 0.0
+    return round(estimate), peak, code.returncode
+
+
+# Runs the command, then prints its peak RSS in MiB (its exit code is ours).
+_CHILD = (
+    "import resource, subprocess, sys; r = subprocess.run(sys.argv[1:], capture_output=True); "
+    "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024); sys.exit(r.returncode)"
+)
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("config", nargs="?")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    args = p.parse_args(argv)
+    if args.config:
+        cases = [(args.config, args.config, [a for s in args.set for a in ("--set", s)])]
+    else:
+        cases = [(c.name, str(c.relative_to(ROOT)), []) for c in scene_configs()]
+        cases += [(name, ROOM, sets) for name, sets in ROOM_CASES]
+    print(f"{'case':<26} {'estimate MiB':>12} {'peak RSS MiB':>12} {'ratio':>6}")
+    worst = None
+    for name, config, sets in cases:
+        estimate, peak, code = measure(config, sets)
+        if code:
+            print(f"{name:<26} {estimate:>12} {'render exit ' + str(code):>12}")
+            continue
+        ratio = estimate / peak
+        worst = ratio if worst is None else min(worst, ratio)
+        print(f"{name:<26} {estimate:>12} {peak:>12.0f} {ratio:>6.2f}")
+    if worst is not None:
+        print(f"lowest ratio: {worst:.2f}" + ("  (below 1: the estimate is too low)" * (worst < 1)))
+
+
+if __name__ == "__main__":
+    main()
