@@ -248,14 +248,18 @@ def grad_case(args) -> None:
     grad = jax.jit(jax.grad(loss))
     fwd = jax.jit(forward)
     inputs = (params, data, fixed, w)
+    jax.block_until_ready(inputs)
+    rss_loaded = _peak_rss_mib()
     t0, c0 = time.perf_counter(), time.process_time()
     compiled = grad.lower(*inputs).compile()
     t_compile, c_compile = time.perf_counter() - t0, time.process_time() - c0
+    rss_compiled = _peak_rss_mib()
+    rss_held = _resident_mib(trim=True)
     t0 = time.perf_counter()
     jax.block_until_ready(compiled(*inputs))
     t_first = time.perf_counter() - t0
     grad_warm = warm_time(lambda: compiled(*inputs), args.repeats, warmup=False)
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB -> MiB
+    peak = _peak_rss_mib()
     forward_warm = warm_time(lambda: fwd(params, data, fixed), args.repeats)
     row = {
         "image": f"{st.width}x{st.height}",
@@ -267,10 +271,44 @@ def grad_case(args) -> None:
         "forward_warm_s": forward_warm,
         "grad_over_forward": grad_warm / forward_warm,
         "peak_rss_mib": peak,
+        # The peak up to loading the scene and its inputs, then up to compiling
+        # the gradient (before its first call): which phase the peak is in.
+        "peak_rss_loaded_mib": rss_loaded,
+        "peak_rss_compiled_mib": rss_compiled,
+        # Resident right after compiling, once the allocator has returned
+        # what it freed (glibc's `malloc_trim`): what the compiled gradient holds.
+        "rss_after_compile_mib": rss_held,
         # XLA's own count of the gradient's temporary buffers, for comparison with the peak
         "grad_temp_mib": _temp_mib(compiled),
     }
     print(json.dumps(row))
+
+
+def _peak_rss_mib() -> float:
+    """This process's peak resident memory so far, in MiB."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB -> MiB
+
+
+def _resident_mib(trim: bool = False) -> float | None:
+    """This process's resident memory now, in MiB (None off Linux); with
+    `trim`, after asking glibc to return freed memory to the system."""
+    if trim:
+        try:
+            import ctypes
+            import gc
+
+            gc.collect()
+            ctypes.CDLL("libc.so.6").malloc_trim(0)
+        except (OSError, AttributeError):  # not glibc
+            pass
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024  # KiB -> MiB
+    except OSError:
+        pass
+    return None
 
 
 def _temp_mib(compiled):
