@@ -2,6 +2,7 @@
 
     .venv/bin/python -m experiments.time_vs_error configs/room.toml
     .venv/bin/python -m experiments.time_vs_error configs/room.toml --quick   # smoke run
+    .venv/bin/python -m experiments.time_vs_error configs/room.toml --devices 1
 
 For each setting of the static knobs (wavelength bins, texel density,
 supersampling, image size, and beam rays / splat radius where the scene has
@@ -9,9 +10,10 @@ beams) it renders the scene, measures its error against a high-quality
 reference of the same scene (mean and 95th-percentile ΔE2000, relative RMSE of
 linear sRGB) and its time (first call, and the warm median of several runs of
 the full render: lightmap + camera), marks the Pareto front, and writes
-`experiments/out/time_vs_error_<scene>.json` and `.png`. Lower-resolution
-renders are compared after box-upsampling to the reference size, which is what
-a viewer of the smaller image sees.
+`experiments/out/time_vs_error_<scene>.json` and `.png`. The CPU shows up as
+one device per core, as the command line sets it up (`--devices 1`: one
+device). Lower-resolution renders are compared after box-upsampling to the
+reference size, which is what a viewer of the smaller image sees.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ import time
 import numpy as np
 
 from experiments import metrics, plotting, timing
+from spectralgrad.cli.devices import show_cpu_devices
 
 OUT = pathlib.Path(__file__).resolve().parent / "out"
 
@@ -148,7 +151,24 @@ def main(argv=None):
     p.add_argument("--quick", action="store_true", help="tiny smoke run (seconds)")
     p.add_argument("--out", type=pathlib.Path, default=OUT)
     p.add_argument("--replot", action="store_true", help="redraw the plot from the last run's JSON")
+    p.add_argument(
+        "--devices",
+        choices=("auto", "1"),
+        default="auto",
+        help="CPU devices: one per core, as the command line runs a render (auto), or one",
+    )
     args = p.parse_args(argv)
+    # Before JAX starts: the shipped `render.devices = "auto"` then means what
+    # it means on the command line (`cli.devices`).
+    if args.devices == "auto":
+        show_cpu_devices()
+    else:
+        import jax
+
+        try:
+            jax.config.update("jax_num_cpu_devices", 1)
+        except RuntimeError:  # JAX has started (called from Python): its count stays
+            pass
     if args.replot:
         name = pathlib.Path(args.config).stem
         points = json.loads((args.out / f"time_vs_error_{name}.json").read_text())["points"]
