@@ -16,7 +16,9 @@ def load(name):
 
 @pytest.mark.slow
 def test_time_vs_error_quick(tmp_path, capsys):
-    load("time_vs_error").main([ROOM, "--quick", "--repeats", "1", "--out", str(tmp_path)])
+    load("time_vs_error").main(
+        [ROOM, "--quick", "--repeats", "1", "--out", str(tmp_path), "--devices", "1"]
+    )
     result = json.loads((tmp_path / "time_vs_error_room.json").read_text())
     assert len(result["points"]) == 3
     assert any(p["pareto"] for p in result["points"])
