@@ -11,6 +11,11 @@ pass alone, the camera pass over fixed lit textures, and end to end), each in
 a fresh subprocess so that its peak RSS is its own:
 
     .venv/bin/python -m experiments.bench_render configs/room.toml --grad
+
+It runs on one CPU device unless `--devices auto`, which shows the CPU as one
+device per core, as the command line does, so that the shipped
+`render.devices = "auto"` splits each pass as a user's render does; the
+`devices` row says how many there were.
 """
 
 from __future__ import annotations
@@ -49,12 +54,25 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--cases", default=",".join(GRAD_CASES), help="with --grad: which of lightmap,camera,full"
     )
+    p.add_argument(
+        "--devices",
+        choices=("1", "auto"),
+        default="1",
+        help="CPU devices: one (default), or one per core as the command line sets them up",
+    )
     p.add_argument("--grad-case", choices=GRAD_CASES, help=argparse.SUPPRESS)
     return p
 
 
 def main(argv=None):
     args = _parser().parse_args(argv)
+    if args.devices == "auto":
+        # Before JAX starts: `render.devices = "auto"` then splits the passes
+        # as on the command line (`cli.devices`); `--grad` passes the flag on
+        # to its subprocesses with the rest of the arguments.
+        from spectralgrad.cli.devices import show_cpu_devices
+
+        show_cpu_devices()
     if args.grad_case:
         return grad_case(args)
     if args.grad:
@@ -108,6 +126,7 @@ def render_times(args) -> dict:
 
     rows = {
         "config": args.config,
+        "devices": len(jax.devices()),
         "image": f"{st.width}x{st.height}x{st.supersampling**2} spp",
         "triangles": st.triangle_count,
         "texels": st.texel_count,
@@ -263,6 +282,7 @@ def grad_case(args) -> None:
     forward_warm = warm_time(lambda: fwd(params, data, fixed), args.repeats)
     row = {
         "image": f"{st.width}x{st.height}",
+        "devices": len(jax.devices()),
         "grad_compile_s": t_compile,
         "grad_compile_cpu_s": c_compile,  # less sensitive to other load on the host
         "grad_first_call_s": t_first,

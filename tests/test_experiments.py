@@ -3,6 +3,7 @@
 import importlib
 import json
 import math
+import os
 import pathlib
 
 import pytest
@@ -29,14 +30,20 @@ def test_time_vs_error_quick(tmp_path, capsys):
 
 
 def test_bench_render_grad_small(tmp_path, capsys):
-    # One case in its own subprocess, as `--grad` runs every case.
+    # One case in its own subprocess, as `--grad` runs every case; `--devices
+    # auto` reaches it, which sets its CPU up as the command line does.
+    from spectralgrad.cli.devices import cpu_devices
+
     out_json = tmp_path / "grad.json"
     load("bench_render").main(
         [ROOM, "--grad", "--cases", "full", "--json", str(out_json), "--repeats", "1"]
         + ["--width", "24", "--height", "16", "--set", "render.texel_density=2"]
+        + ["--devices", "auto"]
     )
     row = json.loads(out_json.read_text())["full"]
     assert row["image"] == "24x16"
+    if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+        assert row["devices"] == cpu_devices()
     assert row["grad_first_s"] >= row["grad_compile_s"] > 0
     assert row["grad_warm_s"] > 0 and row["forward_warm_s"] > 0
     assert row["peak_rss_mib"] > 100 and row["grad_temp_mib"] > 0
@@ -81,6 +88,7 @@ def test_bench_render_small(tmp_path, capsys):
         rows["warm_lightmap_s"] + rows["warm_camera_only_s"]
     )
     assert rows["image"] == "32x24x1 spp" and rows["triangles"] > 0 and rows["texels"] > 0
+    assert rows["devices"] == 1  # --devices 1, the default
 
 
 @pytest.mark.slow
