@@ -122,7 +122,7 @@ def render_times(args) -> dict:
     lightmap = renderer.lightmap_jit(st, data, params)
     t_camera = timed(lambda: renderer.camera_jit(st, data, params, lightmap))
     t_full = t_lightmap + t_camera
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB -> MiB
+    peak = _peak_rss_mib()
 
     rows = {
         "config": args.config,

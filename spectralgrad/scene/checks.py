@@ -151,14 +151,14 @@ def check_memory(structure: Structure) -> None:
         )
 
 
-# The estimate's parts, from `python -m experiments.bench_memory` (2026-12-18,
-# 2-core Xeon, the persistent XLA cache off): a render's peak RSS is at least
-# about 510 MiB for the smallest scene (Python, JAX and XLA, and compiling
-# the passes), up to about 1 GiB where its programs are large (fluorescence,
-# exact direct light); above that it grows by about 3.6x the lit textures'
-# arrays counted below (the room at 40 texels per unit, or supersampling 4)
-# and by about 1.5x the camera's (the room at 3840 x 2160). The factors round
-# those up, so that the estimate stays above the peak.
+# The estimate's parts, checked with `python -m experiments.bench_memory`
+# (2026-12-18, 2-core Xeon, the persistent XLA cache off): a render's peak RSS
+# is 520 MiB for the smallest scenes (Python, JAX and XLA, and compiling the
+# passes) and up to about 1 GiB where its programs are large (fluorescence,
+# exact direct light), and grows with the lit textures (the room at 40 texels
+# per unit: 1351 MiB) faster than with the camera's rays (3840 x 2160: 1816
+# MiB). With these parts every case there is estimated above its peak, by
+# 1.24x (fluorescence, the room at 640 x 480 and 1920 x 1080) to 1.97x.
 RUNTIME_BYTES = 1 << 30
 TEXEL_FACTOR = 4
 CAMERA_FACTOR = 2
