@@ -47,23 +47,18 @@ def measure(config: str, sets: list[str]) -> tuple[int, float, int]:
         raise SystemExit(f"{config}: info failed: {info.stderr.strip()}")
     estimate = float(found.group(1)) * (1024 if found.group(2) == "GiB" else 1)
     with tempfile.TemporaryDirectory() as tmp:
-        # One child at a time, so RUSAGE_CHILDREN's maximum is this child's.
-        code = subprocess.run(
-            [sys.executable, "-c", _CHILD, *CLI, "render", config, *sets, "-o", f"{tmp}/x.npy"],
-            capture_output=True,
-            text=True,
+        render = subprocess.Popen(
+            [*CLI, "render", config, *sets, "-o", f"{tmp}/x.npy"],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
             env=env,
             cwd=ROOT,
         )
-        peak = float(code.stdout.strip().splitlines()[-1]) if code.stdout.strip() else 0.0
-    return round(estimate), peak, code.returncode
-
-
-# Runs the command, then prints its peak RSS in MiB (its exit code is ours).
-_CHILD = (
-    "import resource, subprocess, sys; r = subprocess.run(sys.argv[1:], capture_output=True); "
-    "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024); sys.exit(r.returncode)"
-)
+        # `wait4` gives this child's own resource use (RUSAGE_CHILDREN would
+        # be the largest of every child this process has waited for).
+        _, status, usage = os.wait4(render.pid, 0)
+        render.returncode = os.waitstatus_to_exitcode(status)
+    return round(estimate), usage.ru_maxrss / 1024, render.returncode  # KiB -> MiB
 
 
 def main(argv=None) -> None:

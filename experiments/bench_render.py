@@ -31,6 +31,7 @@ import time
 import jax
 
 from experiments.timing import warm_time
+from spectralgrad.cli.devices import show_cpu_devices
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -66,13 +67,10 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv=None):
     args = _parser().parse_args(argv)
-    if args.devices == "auto":
-        # Before JAX starts: `render.devices = "auto"` then splits the passes
-        # as on the command line (`cli.devices`); `--grad` passes the flag on
-        # to its subprocesses with the rest of the arguments.
-        from spectralgrad.cli.devices import show_cpu_devices
-
-        show_cpu_devices()
+    # Before JAX starts: with `--devices auto`, `render.devices = "auto"`
+    # splits the passes as on the command line (`cli.devices`); `--grad`
+    # passes the flag on to its subprocesses with the rest of the arguments.
+    show_cpu_devices(None if args.devices == "auto" else 1)
     if args.grad_case:
         return grad_case(args)
     if args.grad:

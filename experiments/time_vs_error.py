@@ -160,15 +160,7 @@ def main(argv=None):
     args = p.parse_args(argv)
     # Before JAX starts: the shipped `render.devices = "auto"` then means what
     # it means on the command line (`cli.devices`).
-    if args.devices == "auto":
-        show_cpu_devices()
-    else:
-        import jax
-
-        try:
-            jax.config.update("jax_num_cpu_devices", 1)
-        except RuntimeError:  # JAX has started (called from Python): its count stays
-            pass
+    show_cpu_devices(None if args.devices == "auto" else 1)
     if args.replot:
         name = pathlib.Path(args.config).stem
         points = json.loads((args.out / f"time_vs_error_{name}.json").read_text())["points"]

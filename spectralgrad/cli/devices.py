@@ -39,16 +39,16 @@ def cpu_devices() -> int:
     return max(1, os.cpu_count() or 1)
 
 
-def show_cpu_devices() -> int:
-    """Show JAX's CPU backend as `cpu_devices()` devices, and return the count
-    set (0 when none was: `XLA_FLAGS=--xla_force_host_platform_device_count`
+def show_cpu_devices(count: int | None = None) -> int:
+    """Show JAX's CPU backend as `count` devices (default `cpu_devices()`), and
+    return the count set (0 when none was: `XLA_FLAGS=--xla_force_host_platform_device_count`
     is set and wins, or JAX has already started: `main` called from Python
     after a computation, where the count can no longer change)."""
     if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
         return 0
     import jax
 
-    count = cpu_devices()
+    count = cpu_devices() if count is None else count
     try:
         jax.config.update("jax_num_cpu_devices", count)
     except RuntimeError:  # the backend has started: its count stays
