@@ -2,6 +2,7 @@
 
     .venv/bin/python -m experiments.bench_memory
     .venv/bin/python -m experiments.bench_memory configs/room.toml --set render.texel_density=40
+    SPECTRALGRAD_CPU_DEVICES=16 .venv/bin/python -m experiments.bench_memory configs/room.toml
 
 Each case runs `spectralgrad info` for the estimate, then `spectralgrad render`
 in a fresh subprocess with the persistent XLA cache off (as on a fresh
@@ -10,7 +11,10 @@ and prints the estimate, the child's peak RSS and their ratio. With no config,
 every scene config in `configs/` at its own size, and the room at larger
 images, supersampling and texel densities. The estimate is meant to be an
 upper bound: a ratio below 1 is an estimate too low (the render could pass
-the memory check and still run out).
+the memory check and still run out). The renders show the CPU as the command
+line does (one device per core, or `SPECTRALGRAD_CPU_DEVICES`), and each
+device holds its own copy of the passes' replicated arrays: the first line
+says how many.
 """
 
 from __future__ import annotations
@@ -28,6 +32,19 @@ from experiments.render_all import scene_configs
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-m", "spectralgrad"]
 ROOM = "configs/room.toml"
+# Runs the command in argv as its child and prints "EXIT_CODE MAXRSS_KIB". A
+# process's peak RSS (`ru_maxrss`) includes the memory of the process it was
+# forked from, up to its `exec`: Linux records the old address space's peak
+# when `exec` replaces it, and with `vfork` that is the parent's own. Spawned
+# from a large process (a pytest worker that has run hundreds of tests holds
+# about 4 GiB), the render's peak would read as the parent's; spawned from
+# this small interpreter, it reads as its own.
+LAUNCHER = """
+import os, subprocess, sys
+child = subprocess.Popen(sys.argv[1:], stdout=subprocess.DEVNULL)
+_, status, usage = os.wait4(child.pid, 0)
+print(os.waitstatus_to_exitcode(status), usage.ru_maxrss)
+"""
 ROOM_CASES = (
     ("room 1920x1080", ["--set", "render.width=1920", "--set", "render.height=1080"]),
     ("room 3840x2160", ["--set", "render.width=3840", "--set", "render.height=2160"]),
@@ -36,9 +53,26 @@ ROOM_CASES = (
 )
 
 
-def measure(config: str, sets: list[str]) -> tuple[int, float, int]:
-    """`(estimate MiB, peak RSS MiB, render's exit code)` of one case."""
-    env = {**os.environ, "SPECTRALGRAD_XLA_CACHE": "off"}
+def peak_rss(command: list[str], env: dict | None = None) -> tuple[int, float]:
+    """`(exit code, peak RSS in MiB)` of `command`, run in `ROOT` through
+    `LAUNCHER` (its standard output dropped)."""
+    done = subprocess.run(
+        [sys.executable, "-c", LAUNCHER, *command],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=ROOT,
+    )
+    code, _, maxrss = done.stdout.strip().rpartition(" ")
+    if done.returncode or not maxrss.isdigit():
+        raise SystemExit(f"could not measure {command}: {done.stderr.strip()[-2000:]}")
+    return int(code), int(maxrss) / 1024  # KiB -> MiB
+
+
+def measure(config: str, sets: list[str], env: dict | None = None) -> tuple[int, float, int]:
+    """`(estimate MiB, peak RSS MiB, render's exit code)` of one case, with
+    `env` added to this process's environment."""
+    env = {**os.environ, **(env or {}), "SPECTRALGRAD_XLA_CACHE": "off"}
     info = subprocess.run(
         [*CLI, "info", config, *sets], capture_output=True, text=True, env=env, cwd=ROOT
     )
@@ -47,18 +81,8 @@ def measure(config: str, sets: list[str]) -> tuple[int, float, int]:
         raise SystemExit(f"{config}: info failed: {info.stderr.strip()}")
     estimate = float(found.group(1)) * (1024 if found.group(2) == "GiB" else 1)
     with tempfile.TemporaryDirectory() as tmp:
-        render = subprocess.Popen(
-            [*CLI, "render", config, *sets, "-o", f"{tmp}/x.npy"],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-            env=env,
-            cwd=ROOT,
-        )
-        # `wait4` gives this child's own resource use (RUSAGE_CHILDREN would
-        # be the largest of every child this process has waited for).
-        _, status, usage = os.wait4(render.pid, 0)
-        render.returncode = os.waitstatus_to_exitcode(status)
-    return round(estimate), usage.ru_maxrss / 1024, render.returncode  # KiB -> MiB
+        code, peak = peak_rss([*CLI, "render", config, *sets, "-o", f"{tmp}/x.npy"], env)
+    return round(estimate), peak, code
 
 
 def main(argv=None) -> None:
@@ -71,6 +95,9 @@ def main(argv=None) -> None:
     else:
         cases = [(c.name, str(c.relative_to(ROOT)), []) for c in scene_configs()]
         cases += [(name, ROOM, sets) for name, sets in ROOM_CASES]
+    from spectralgrad.cli.devices import cpu_devices
+
+    print(f"CPU devices: {cpu_devices()}")
     print(f"{'case':<26} {'estimate MiB':>12} {'peak RSS MiB':>12} {'ratio':>6}")
     worst = None
     for name, config, sets in cases:

@@ -69,6 +69,28 @@ SLOW_MODULES = frozenset(
 )
 
 
+def pytest_report_header(config):
+    """The cores the suite sees: the tests of the command line run on one CPU
+    device per core, and timings and memory depend on how many."""
+    from spectralgrad.cli.devices import cpu_cores, cpu_quota
+
+    affinity = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
+    return (
+        f"cores: {cpu_cores()} (CPU affinity {affinity}, cgroup CPU quota {cpu_quota()}, "
+        f"os.cpu_count {os.cpu_count()})"
+    )
+
+
+def pytest_xdist_auto_num_workers(config):
+    """`-n auto`: one worker per core this process may run on, as the command
+    line counts them (`cli.devices.cpu_cores`: the CPU affinity capped by a
+    cgroup's CPU quota), not every CPU the host has: in a container given 2 of
+    16 cores, 16 workers would time-share 2 cores with 8 times the memory."""
+    from spectralgrad.cli.devices import cpu_cores
+
+    return cpu_cores()
+
+
 @pytest.hookimpl(tryfirst=True)  # before `-m` selects by the markers
 def pytest_collection_modifyitems(config, items):
     for item in items:

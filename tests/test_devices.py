@@ -163,7 +163,34 @@ def test_cpu_device_count_from_the_environment(monkeypatch):
     with pytest.raises(ConfigError, match="SPECTRALGRAD_CPU_DEVICES: expected a positive integer"):
         devices.cpu_devices()
     monkeypatch.delenv(devices.VARIABLE)
+    monkeypatch.setattr(devices, "cpu_quota", lambda: None)
     assert devices.cpu_devices() == len(os.sched_getaffinity(0))
+    monkeypatch.setattr(devices, "cpu_quota", lambda: 1)
+    assert devices.cpu_devices() == 1
+    monkeypatch.setattr(devices, "cpu_quota", lambda: 10**6)
+    assert devices.cpu_devices() == len(os.sched_getaffinity(0))
+
+
+@pytest.mark.parametrize(
+    "files, cpus",
+    [
+        ({"cpu.max": "max 100000\n"}, None),
+        ({"cpu.max": "200000 100000\n"}, 2),
+        ({"cpu.max": "150000 100000\n"}, 2),  # 1.5 CPUs: both cores run, part-time
+        ({"cpu.max": "50000 100000\n"}, 1),
+        ({"cpu/cpu.cfs_quota_us": "-1\n", "cpu/cpu.cfs_period_us": "100000\n"}, None),
+        ({"cpu/cpu.cfs_quota_us": "400000\n", "cpu/cpu.cfs_period_us": "100000\n"}, 4),
+        ({}, None),
+    ],
+)
+def test_cpu_quota_from_cgroup_files(tmp_path, files, cpus):
+    """A container's CPU quota caps the device count: cgroup v2 and v1 files."""
+    from spectralgrad.cli import devices
+
+    for name, text in files.items():
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text(text)
+    assert devices.cpu_quota(str(tmp_path)) == cpus
 
 
 def test_info_says_how_many_devices():

@@ -5,7 +5,9 @@ import json
 import math
 import os
 import pathlib
+import sys
 
+import numpy as np
 import pytest
 
 ROOM = str(pathlib.Path(__file__).resolve().parents[1] / "configs" / "room.toml")
@@ -148,16 +150,35 @@ def test_bench_devices_one_case(tmp_path, capsys):
     assert "prism lightmap+beams" in capsys.readouterr().out
 
 
-def test_estimated_peak_memory_is_above_a_real_render(capsys):
+def test_peak_rss_is_the_commands_own_not_its_parents():
+    """A process's peak RSS counts its parent's memory up to `exec`: measured
+    from a process holding 1 GiB (as a pytest worker holds up to 4 GiB), a
+    small command's peak must still read as its own."""
+    from experiments import bench_memory
+
+    held = np.ones(2**27)  # 1 GiB, touched
+    code, peak = bench_memory.peak_rss([sys.executable, "-c", "pass"])
+    assert code == 0 and 1 < peak < 100, peak
+    code, _ = bench_memory.peak_rss([sys.executable, "-c", "raise SystemExit(3)"])
+    assert code == 3
+    del held
+
+
+@pytest.mark.parametrize("devices", ["1", "4"])
+def test_estimated_peak_memory_is_above_a_real_render(devices):
     """`info`'s estimate against the peak RSS of `spectralgrad render` on a
     fresh compile (`experiments/bench_memory.py`), for the room at 40 texels
     per unit, where the lit textures' arrays are most of the peak above the
-    runtime: an estimate below the real peak would let `check_memory` pass a
-    render that runs out of memory, and one far above it refuses renders that fit."""
+    runtime, on one CPU device and on four (each holding its own copy of the
+    replicated arrays): an estimate below the real peak would let
+    `check_memory` pass a render that runs out of memory, and one far above it
+    refuses renders that fit."""
     from experiments import bench_memory
 
     estimate, peak, code = bench_memory.measure(
-        "configs/room.toml", ["--set", "render.texel_density=40"]
+        "configs/room.toml",
+        ["--set", "render.texel_density=40"],
+        {"SPECTRALGRAD_CPU_DEVICES": devices},
     )
     assert code == 0 and peak > 500, (estimate, peak, code)
-    assert peak < estimate < 2 * peak, (estimate, peak)
+    assert peak < estimate < 2 * peak, (devices, estimate, peak)

@@ -147,7 +147,8 @@ def check_memory(structure: Structure) -> None:
             "render",
             f"the estimated peak memory of this scene, {gib(peak)}, is more than this "
             f"machine's {gib(have)}; lower render.width, render.height, "
-            "render.supersampling, texel_density, wavelengths.bins or a beam's rays",
+            "render.supersampling, texel_density, wavelengths.bins, a beam's rays "
+            "or render.devices (each device holds a copy of the lit textures)",
         )
 
 
@@ -159,16 +160,26 @@ def check_memory(structure: Structure) -> None:
 # per unit: 1351 MiB) faster than with the camera's rays (3840 x 2160: 1816
 # MiB). With these parts every case there is estimated above its peak, by
 # 1.24x (fluorescence, the room at 640 x 480 and 1920 x 1080) to 1.97x.
+# Each device past the first holds its own copy of the passes' replicated
+# arrays (`passes.devices`): with SPECTRALGRAD_CPU_DEVICES=1, 4, 8 and 16 the
+# room at 40 texels per unit peaked at 1165, 1774, 2580 and 4153 MiB (about
+# 1.1x its lit textures' arrays per device), the room at 1010 to 1306 MiB, the
+# prism at 669 to 1123 MiB and the smallest scene at 517 to 537 MiB; with
+# `DEVICE_TEXEL_FACTOR` and `DEVICE_BYTES` each is estimated above its peak
+# by 1.24x to 1.98x.
 RUNTIME_BYTES = 1 << 30
 TEXEL_FACTOR = 4
 CAMERA_FACTOR = 2
+DEVICE_TEXEL_FACTOR = 1.25
+DEVICE_BYTES = 4 << 20
 
 
 def estimated_peak_bytes(structure: Structure) -> int:
     """A rough upper estimate of the peak memory of one render from the
     command line (for `info` and `check_memory`): the runtime and compiling
     (`RUNTIME_BYTES`), then the passes' arrays, each by a factor measured
-    against real renders (`experiments/bench_memory.py`)."""
+    against real renders (`experiments/bench_memory.py`), then each device
+    past the first (`structure.devices`)."""
     item = np.dtype(structure.dtype).itemsize
     n, lights = structure.grid.bins, structure.light_count
     texels = structure.texel_count
@@ -184,4 +195,5 @@ def estimated_peak_bytes(structure: Structure) -> int:
         for b, (r, s, bounces) in enumerate(zip(o.beam_rays, o.beam_samples, o.beam_bounces))
     )
     arrays = TEXEL_FACTOR * lightmap + CAMERA_FACTOR * (camera + spectra + tris + beams)
-    return int(arrays + RUNTIME_BYTES)
+    devices = (structure.devices - 1) * (DEVICE_TEXEL_FACTOR * lightmap + DEVICE_BYTES)
+    return int(arrays + devices + RUNTIME_BYTES)
