@@ -3,6 +3,8 @@
     .venv/bin/python -m experiments.bench_memory
     .venv/bin/python -m experiments.bench_memory configs/room.toml --set render.texel_density=40
     SPECTRALGRAD_CPU_DEVICES=16 .venv/bin/python -m experiments.bench_memory configs/room.toml
+    .venv/bin/python -m experiments.bench_memory --fit
+    .venv/bin/python -m experiments.bench_memory --fit configs/fit_dispersion.toml --solver bfgs
 
 Each case runs `spectralgrad info` for the estimate, then `spectralgrad render`
 in a fresh subprocess with the persistent XLA cache off (as on a fresh
@@ -14,7 +16,10 @@ upper bound: a ratio below 1 is an estimate too low (the render could pass
 the memory check and still run out). The renders show the CPU as the command
 line does (one device per core, or `SPECTRALGRAD_CPU_DEVICES`), and each
 device holds its own copy of the passes' replicated arrays: the first line
-says how many.
+says how many. With `--fit`, the same for `spectralgrad fit` (two solver
+steps: the gradient is compiled and run) and `scene.estimated_fit_bytes`, on
+every fit config in `configs/` and on a fit of the room's lamp intensity from
+one 640x480 image.
 """
 
 from __future__ import annotations
@@ -85,25 +90,93 @@ def measure(config: str, sets: list[str], env: dict | None = None) -> tuple[int,
     return round(estimate), peak, code
 
 
+ROOM_FIT = f"""
+scene = "{ROOT / ROOM}"
+
+[[targets]]
+name = "room"
+
+[[free]]
+path = "lights.lamp.intensity"
+initial = 20.0
+bounds = [1.0, 100.0]
+"""
+
+
+def measure_fit(
+    config: str, env: dict | None = None, sets: list[str] = (), solver: str | None = None
+) -> tuple[int, float, int]:
+    """`(estimate MiB, peak RSS MiB, fit's exit code)` of a fit config's
+    first two solver steps, with `--set`s on its scenes (["KEY=VALUE", ...])
+    and another solver."""
+    import dataclasses
+
+    from spectralgrad.cli.devices import cpu_devices
+    from spectralgrad.config.paths import parse_assignment
+    from spectralgrad.fit.config import load_fit_config
+    from spectralgrad.scene.checks import estimated_fit_bytes
+
+    env = {**os.environ, **(env or {}), "SPECTRALGRAD_XLA_CACHE": "off"}
+    spec = load_fit_config(config, [parse_assignment(s) for s in sets])
+    structures = [t.scene.structure for t in spec.targets]
+    # The fit's own check counts the devices it runs on: "auto" is one per
+    # core there, whatever this process's JAX shows.
+    count = cpu_devices(env)
+    structures = [
+        dataclasses.replace(s, devices=count)
+        if t.scene.config["render"]["devices"] == "auto"
+        else s
+        for s, t in zip(structures, spec.targets)
+    ]
+    estimate = estimated_fit_bytes(structures) / 2**20
+    with tempfile.TemporaryDirectory() as tmp:
+        command = [*CLI, "fit", config, "-o", f"{tmp}/fit", "--max-steps", "2", "--quiet"]
+        command += [a for s in sets for a in ("--set", s)]
+        command += ["--solver", solver] if solver else []
+        code, peak = peak_rss(command, env)
+    return round(estimate), peak, 0 if code == 3 else code  # 3: not converged in 2 steps
+
+
+def fit_cases(tmp: str) -> list[tuple[str, str]]:
+    room = pathlib.Path(tmp) / "fit_room.toml"
+    room.write_text(ROOM_FIT)
+    configs = sorted((ROOT / "configs").glob("fit_*.toml"))
+    return [(c.name, str(c)) for c in configs] + [("room lamp intensity", str(room))]
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("config", nargs="?")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--fit", action="store_true", help="measure fits, not renders")
+    p.add_argument("--solver", help="with --fit: the fits' solver (default: each config's)")
     args = p.parse_args(argv)
+    from spectralgrad.cli.devices import show_cpu_devices
+
+    if args.fit:  # the estimate is computed here, on the devices the command line shows
+        show_cpu_devices()
+        with tempfile.TemporaryDirectory() as tmp:
+            cases = fit_cases(tmp) if not args.config else [(args.config, args.config)]
+            rows = [(n, *measure_fit(c, sets=args.set, solver=args.solver)) for n, c in cases]
+            _table(rows, "fit")
+        return
     if args.config:
         cases = [(args.config, args.config, [a for s in args.set for a in ("--set", s)])]
     else:
         cases = [(c.name, str(c.relative_to(ROOT)), []) for c in scene_configs()]
         cases += [(name, ROOM, sets) for name, sets in ROOM_CASES]
+    _table([(name, *measure(config, sets)) for name, config, sets in cases], "render")
+
+
+def _table(rows, command: str) -> None:
     from spectralgrad.cli.devices import cpu_devices
 
     print(f"CPU devices: {cpu_devices()}")
     print(f"{'case':<26} {'estimate MiB':>12} {'peak RSS MiB':>12} {'ratio':>6}")
     worst = None
-    for name, config, sets in cases:
-        estimate, peak, code = measure(config, sets)
+    for name, estimate, peak, code in rows:
         if code:
-            print(f"{name:<26} {estimate:>12} {'render exit ' + str(code):>12}")
+            print(f"{name:<26} {estimate:>12} {command + ' exit ' + str(code):>12}")
             continue
         ratio = estimate / peak
         worst = ratio if worst is None else min(worst, ratio)

@@ -164,6 +164,17 @@ def test_peak_rss_is_the_commands_own_not_its_parents():
     del held
 
 
+def test_estimated_fit_memory_is_above_a_real_fit():
+    """`fit`'s memory check against the peak RSS of `spectralgrad fit` on the
+    fit config with the largest peak per estimated byte (the prism's beams,
+    Levenberg-Marquardt, two stages: `experiments/bench_memory.py --fit`)."""
+    from experiments import bench_memory
+
+    estimate, peak, code = bench_memory.measure_fit("configs/fit_dispersion.toml")
+    assert code == 0 and peak > 1000, (estimate, peak, code)
+    assert peak < estimate < 2 * peak, (estimate, peak)
+
+
 @pytest.mark.parametrize("devices", ["1", "4"])
 def test_estimated_peak_memory_is_above_a_real_render(devices):
     """`info`'s estimate against the peak RSS of `spectralgrad render` on a

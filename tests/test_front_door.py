@@ -313,6 +313,26 @@ def test_a_scene_too_big_for_the_machine_is_refused_with_its_estimate(
     )
     code, text, err = main(capsys, "info", scene_file, *big)
     assert code == 0 and "GiB: render refuses it)" in text
+    # A fit differentiates its renders: a scene whose render fits can be refused
+    # as a fit, before any work and before its output folder is made.
+    monkeypatch.setenv("SPECTRALGRAD_MAX_MEMORY", "1.5")
+    code, text, _ = main(capsys, "info", scene_file)
+    assert code == 0 and "render refuses it" not in text
+    fit_cfg = tmp_path / "fit.toml"
+    fit_cfg.write_text(
+        f'scene = "{scene_file.name}"\n[[targets]]\n[[free]]\n'
+        'path = "lights.lamp.intensity"\ninitial = 10.0\nbounds = [1.0, 100.0]\n'
+    )
+    from spectralgrad.fit.spec import FitSpec
+
+    monkeypatch.setattr(FitSpec, "run", _no_load)
+    code, _, err = main(capsys, "fit", fit_cfg, "-o", tmp_path / "fit-out")
+    assert code == 2 and not (tmp_path / "fit-out").exists()
+    assert re.search(
+        r"render: the estimated peak memory of this fit, [\d.]+ GiB, is more than "
+        r"this machine's 1.5 GiB",
+        one_line(err),
+    )
     # A texture layout too big to allocate is refused while loading, info included.
     monkeypatch.setenv("SPECTRALGRAD_MAX_MEMORY", "0.001")
     code, _, err = main(capsys, "info", scene_file, "--set", "render.texel_density=100")

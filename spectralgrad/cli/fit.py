@@ -43,6 +43,7 @@ from spectralgrad.fit.starts import (
     unpack_batch,
 )
 from spectralgrad.io import images as io
+from spectralgrad.scene.checks import check_fit_memory
 
 if TYPE_CHECKING:
     from spectralgrad.fit.result import FitResult
@@ -204,6 +205,7 @@ def _prepare(args, overrides, progress, writer: bool):
     out = _check_output_dir(args.output) if writer else pathlib.Path(args.output)
     with progress.step(f"loading {args.config}"):
         spec = load_fit_config(args.config, overrides)
+        check_fit_memory([t.scene.structure for t in spec.targets])
     kw = {}
     if args.solver is not None:
         if args.solver not in SOLVERS:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import os
 import pathlib
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -26,7 +27,9 @@ __all__ = [
     "check_measured_fluorescence",
     "machine_memory_bytes",
     "check_memory",
+    "check_fit_memory",
     "estimated_peak_bytes",
+    "estimated_fit_bytes",
 ]
 
 
@@ -141,14 +144,24 @@ def machine_memory_bytes() -> int:
 
 def check_memory(structure: Structure) -> None:
     """Refuse a render whose estimated peak memory exceeds the machine's."""
-    peak, have = estimated_peak_bytes(structure), machine_memory_bytes()
+    _refuse(estimated_peak_bytes(structure), "the estimated peak memory of this scene")
+
+
+def check_fit_memory(structures: Sequence[Structure]) -> None:
+    """Refuse a fit whose estimated peak memory (`estimated_fit_bytes`)
+    exceeds the machine's."""
+    _refuse(estimated_fit_bytes(structures), "the estimated peak memory of this fit")
+
+
+def _refuse(peak: int, what: str) -> None:
+    have = machine_memory_bytes()
     if peak > have:
         raise ConfigError(
             "render",
-            f"the estimated peak memory of this scene, {gib(peak)}, is more than this "
-            f"machine's {gib(have)}; lower render.width, render.height, "
-            "render.supersampling, texel_density, wavelengths.bins, a beam's rays "
-            "or render.devices (each device holds a copy of the lit textures)",
+            f"{what}, {gib(peak)}, is more than this machine's {gib(have)}; lower "
+            "render.width, render.height, render.supersampling, texel_density, "
+            "wavelengths.bins, a beam's rays or render.devices (each device holds a "
+            "copy of the lit textures)",
         )
 
 
@@ -197,3 +210,27 @@ def estimated_peak_bytes(structure: Structure) -> int:
     arrays = TEXEL_FACTOR * lightmap + CAMERA_FACTOR * (camera + spectra + tris + beams)
     devices = (structure.devices - 1) * (DEVICE_TEXEL_FACTOR * lightmap + DEVICE_BYTES)
     return int(arrays + devices + RUNTIME_BYTES)
+
+
+# A fit renders every target in one residual program and differentiates it,
+# and its peak is reached while XLA compiles the solver's programs (as a
+# gradient's is: docs/gradients.md, "Where the peak is"), so it follows the
+# programs' size more than the arrays': `python -m experiments.bench_memory
+# --fit` (2026-12-18, 2-core Xeon, 2 CPU devices) measured fit_dispersion (the
+# prism's beams through Levenberg-Marquardt's forward Jacobian, two stages)
+# at 3371 to 3454 MiB, and at 3276 MiB with a quarter of its texels
+# (`--set render.texel_density=10`); a fit of the room's lamp intensity at
+# 640 x 480 at 2183 MiB; the other fit configs at 981 to 1316 MiB.
+# `FIT_RUNTIME_BYTES` is that floor of compiling; the arrays count as in
+# `estimated_peak_bytes`, `GRADIENT_FACTOR` times. Each case there is
+# estimated above its peak, by 1.19x (a quarter of the texels) to 3.65x.
+FIT_RUNTIME_BYTES = 7 << 29  # 3.5 GiB
+GRADIENT_FACTOR = 3
+
+
+def estimated_fit_bytes(structures: Sequence[Structure]) -> int:
+    """A rough upper estimate of the peak memory of a fit whose targets'
+    scenes have these structures: `FIT_RUNTIME_BYTES`, plus `GRADIENT_FACTOR`
+    times every target's arrays (`estimated_peak_bytes` less its runtime)."""
+    arrays = sum(estimated_peak_bytes(s) - RUNTIME_BYTES for s in structures)
+    return int(FIT_RUNTIME_BYTES + GRADIENT_FACTOR * arrays)
