@@ -103,32 +103,38 @@ bounds = [1.0, 100.0]
 """
 
 
+# Prints `estimated_fit_bytes` of the fit config in argv[1] (`--set`s after
+# it), with the CPU shown as `spectralgrad fit` shows it, so that
+# `render.devices = "auto"` resolves as in the fit itself.
+FIT_ESTIMATE = """
+import sys
+from spectralgrad.cli.devices import show_cpu_devices
+show_cpu_devices()
+from spectralgrad.config.paths import parse_assignment
+from spectralgrad.fit.config import load_fit_config
+from spectralgrad.scene.checks import estimated_fit_bytes
+spec = load_fit_config(sys.argv[1], [parse_assignment(s) for s in sys.argv[2:]])
+print(estimated_fit_bytes([t.scene.structure for t in spec.targets]))
+"""
+
+
 def measure_fit(
     config: str, env: dict | None = None, sets: list[str] = (), solver: str | None = None
 ) -> tuple[int, float, int]:
     """`(estimate MiB, peak RSS MiB, fit's exit code)` of a fit config's
     first two solver steps, with `--set`s on its scenes (["KEY=VALUE", ...])
     and another solver."""
-    import dataclasses
-
-    from spectralgrad.cli.devices import cpu_devices
-    from spectralgrad.config.paths import parse_assignment
-    from spectralgrad.fit.config import load_fit_config
-    from spectralgrad.scene.checks import estimated_fit_bytes
-
     env = {**os.environ, **(env or {}), "SPECTRALGRAD_XLA_CACHE": "off"}
-    spec = load_fit_config(config, [parse_assignment(s) for s in sets])
-    structures = [t.scene.structure for t in spec.targets]
-    # The fit's own check counts the devices it runs on: "auto" is one per
-    # core there, whatever this process's JAX shows.
-    count = cpu_devices(env)
-    structures = [
-        dataclasses.replace(s, devices=count)
-        if t.scene.config["render"]["devices"] == "auto"
-        else s
-        for s, t in zip(structures, spec.targets)
-    ]
-    estimate = estimated_fit_bytes(structures) / 2**20
+    done = subprocess.run(
+        [sys.executable, "-c", FIT_ESTIMATE, config, *sets],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=ROOT,
+    )
+    if done.returncode or not done.stdout.strip().isdigit():
+        raise SystemExit(f"{config}: could not estimate the fit: {done.stderr.strip()[-2000:]}")
+    estimate = int(done.stdout) / 2**20
     with tempfile.TemporaryDirectory() as tmp:
         command = [*CLI, "fit", config, "-o", f"{tmp}/fit", "--max-steps", "2", "--quiet"]
         command += [a for s in sets for a in ("--set", s)]
@@ -151,10 +157,7 @@ def main(argv=None) -> None:
     p.add_argument("--fit", action="store_true", help="measure fits, not renders")
     p.add_argument("--solver", help="with --fit: the fits' solver (default: each config's)")
     args = p.parse_args(argv)
-    from spectralgrad.cli.devices import show_cpu_devices
-
-    if args.fit:  # the estimate is computed here, on the devices the command line shows
-        show_cpu_devices()
+    if args.fit:
         with tempfile.TemporaryDirectory() as tmp:
             cases = fit_cases(tmp) if not args.config else [(args.config, args.config)]
             rows = [(n, *measure_fit(c, sets=args.set, solver=args.solver)) for n, c in cases]

@@ -20,7 +20,6 @@ from __future__ import annotations
 import math
 import os
 import pathlib
-from collections.abc import Mapping
 
 from spectralgrad.errors import ConfigError
 
@@ -62,10 +61,9 @@ def cpu_cores() -> int:
     return max(1, min(cores, quota) if quota else cores)
 
 
-def cpu_devices(environ: Mapping[str, str] = os.environ) -> int:
-    """The CPU device count: `SPECTRALGRAD_CPU_DEVICES` in `environ` (this
-    process's environment), else `cpu_cores()`."""
-    value = environ.get(VARIABLE, "").strip()
+def cpu_devices() -> int:
+    """The CPU device count: `$SPECTRALGRAD_CPU_DEVICES`, else `cpu_cores()`."""
+    value = os.environ.get(VARIABLE, "").strip()
     if value:
         try:
             count = int(value)
