@@ -24,6 +24,7 @@ __all__ = [
     "PRIMITIVES",
     "Mesh",
     "is_closed",
+    "is_closed_solid",
     "load_mesh",
     "primitive",
 ]
@@ -213,6 +214,24 @@ def is_closed(mesh: Mesh) -> bool:
     edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
     _, counts = np.unique(edges, axis=0, return_counts=True)
     return bool(len(counts)) and bool(np.all(counts == 2))
+
+
+def is_closed_solid(mesh: Mesh) -> bool:
+    """Whether `mesh` is closed and consistently wound: every directed edge
+    (vertices compared by position) is met exactly once by its reverse, so that
+    its faces' normals all point out of it or all into it. A shadow ray from a
+    light outside such a solid meets first a face that faces the light
+    (`raycast.shadow_candidates`)."""
+    _, ids = np.unique(np.round(mesh.vertices, 9), axis=0, return_inverse=True)
+    f = np.asarray(ids).reshape(-1)[mesh.faces]
+    if len(f) == 0 or np.any((f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0])):
+        return False
+    directed = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    forward, counts = np.unique(directed, axis=0, return_counts=True)
+    if np.any(counts != 1):
+        return False
+    reverse = np.unique(directed[:, ::-1], axis=0)
+    return len(reverse) == len(forward) and bool(np.all(reverse == forward))
 
 
 def load_mesh(path: pathlib.Path, where: str) -> Mesh:

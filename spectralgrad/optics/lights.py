@@ -11,8 +11,11 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-__all__ = ["light_directions", "light_directions_split"]
+from spectralgrad.rays import raycast
+
+__all__ = ["light_directions", "light_directions_split", "shadow_candidates"]
 
 
 def _safe_norm(v):
@@ -25,6 +28,33 @@ def _toward(p):
     """The unit direction towards a directional light with parameters `p`."""
     w = -p["direction"]
     return w / _safe_norm(w)
+
+
+def shadow_candidates(structure, params, occluders, receivers, receiver_normals):
+    """Per light, `(order, count)`: the occluders its shadow rays can meet
+    from the receivers (`raycast.shadow_candidates`; the objects whose meshes
+    are closed solids, `Structure.object_closed`, lose their faces turned away
+    from it)."""
+    rows = []
+    for name, kind in zip(structure.light_names, structure.light_kinds):
+        p = params["lights"][name]
+        if kind == "point":
+            rows.append(jnp.append(p["position"], 1.0))
+        else:
+            rows.append(jnp.append(_toward(p), 0.0))
+    solids = np.full(structure.triangle_count, -1)
+    closed = [s for s, c in zip(structure.object_slices, structure.object_closed) if c]
+    for k, (lo, hi) in enumerate(closed):
+        solids[lo:hi] = k
+    order, count = raycast.shadow_candidates(
+        occluders,
+        receivers,
+        receiver_normals,
+        jnp.stack(rows).astype(occluders.dtype),
+        structure.ray_eps,
+        solids,
+    )
+    return [(order[k], count[k]) for k in range(len(rows))]
 
 
 def light_directions(structure, params, points):

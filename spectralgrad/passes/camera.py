@@ -778,6 +778,10 @@ def _frame(structure, data, params, world, lightmap, folded) -> _Frame:
         # output channels (linear sRGB, a camera's raw RGB, or one per bin).
         diffuse = film.per_light(folded.diffuse)
         per_tri["diffuse"] = _rows(diffuse[m_t].reshape(-1, nc * n_lights))  # C L of (T,)
+        # Per light, the triangles that can shadow a surface from it, as the
+        # lightmap pass found them (no glass in a pinhole pass: they are the
+        # same occluders).
+        per_tri["occluders"] = lightmap.occluders or [None] * n_lights
     return _Frame(
         structure,
         data,
@@ -970,9 +974,10 @@ def _own_shadows(structure, params, world, table, per_tri, hit, corners, d, flag
     visibility, and that visibility per light.
 
     From each ray's hit point, one shadow ray per light (`raycast.occluded`
-    over every triangle, offset along the geometric normal to the light's
-    side, as the lightmap pass offsets a texel's: see `lightmap.light_factors`;
-    no triangle is glass in a pinhole pass). The texels' colour holds each
+    over the triangles that can shadow anything from that light,
+    `raycast.shadow_candidates`; offset along the geometric normal to the
+    light's side, as the lightmap pass offsets a texel's: see
+    `lightmap.light_factors`; no triangle is glass in a pinhole pass). The texels' colour holds each
     light's `D_l * unshadowed_l * visibility_l`, interpolated; a flagged ray
     swaps that term for `D_l * interp(unshadowed_l) * own visibility_l`, so
     that the smooth part of the light (the cosine and falloff) stays the
@@ -998,6 +1003,7 @@ def _own_shadows(structure, params, world, table, per_tri, hit, corners, d, flag
             world.tri,
             eps,
             skip=idx,
+            candidates=per_tri["occluders"][li],
         )
         own = jnp.where(blocked, 0.0, 1.0).astype(rgb[0].dtype)
         free, shown = nc + n_lights + li, nc + li

@@ -21,6 +21,7 @@ import jax.numpy as jnp
 from jax.ad_checkpoint import checkpoint_name
 
 from spectralgrad.geometry.world import World, shading_normal
+from spectralgrad.optics import lights
 from spectralgrad.optics.lights import light_directions
 from spectralgrad.passes.devices import chunk_for, split_map
 from spectralgrad.passes.film import Film
@@ -44,6 +45,9 @@ class Lightmap(NamedTuple):
       two texels of the 4 x 4 block around the bilinear cell whose first
       corner is this texel, else 0 (`near_edge`); kept with
       `render.pixel_shadows`.
+    - `occluders`: optional per light `(order (T,), count)`, the triangles its
+      shadow rays can meet (`shadow_candidates`), for the camera's pixel
+      shadows: they change only with the lit textures.
     """
 
     xyz: jax.Array
@@ -51,6 +55,7 @@ class Lightmap(NamedTuple):
     planar: jax.Array | None = None
     unshadowed: jax.Array | None = None
     near_edge: jax.Array | None = None
+    occluders: tuple | None = None
 
     def table(self, xyz_to_rgb) -> tuple[jax.Array, ...]:
         """C + L rows of (X,): each texel's colour in the output channels
@@ -85,7 +90,15 @@ class Lightmap(NamedTuple):
 
 
 def light_factors(
-    structure, params, world: World, tri_index, points, normals, tri_material=None, clusters=None
+    structure,
+    params,
+    world: World,
+    tri_index,
+    points,
+    normals,
+    tri_material=None,
+    clusters=None,
+    candidates=None,
 ):
     """Per-light diffuse factor `max(0, N.L) * falloff * visibility` and visibility.
 
@@ -94,6 +107,8 @@ def light_factors(
     - `tri_index`: (R,) the triangle each point lies on (its own shadow rays skip it).
     - `points`, `normals`: (R, 3) positions and shading normals.
     - `tri_material`: (T,) material per triangle; needed when the scene has glass.
+    - `candidates`: optional per light `(order, count)`, the triangles its
+      shadow rays can meet (`shadow_occluders`); without, every triangle.
 
     **Returns:**
 
@@ -103,11 +118,7 @@ def light_factors(
     cos = jnp.maximum(jnp.einsum("rc,rlc->rl", normals, dirs), 0)
     if structure.shadows:
         eps = structure.ray_eps
-        occluders = world.tri
-        if structure.optics.any_dielectric:  # clear glass casts no shadow (beams do caustics)
-            glass = [m is not None for m in structure.optics.index_models]
-            clear = jnp.asarray(glass)[tri_material]
-            occluders = jnp.where(clear[:, None, None], world.tri[:, :1], world.tri)
+        occluders = shadow_occluders(structure, world, tri_material)
         # Offset along the geometric normal, to the side the light is on.
         gn = world.normal[tri_index]
         side = jnp.sign(jnp.einsum("rc,rlc->rl", gn, dirs))
@@ -122,6 +133,7 @@ def light_factors(
                 eps,
                 skip=tri_index,
                 clusters=clusters,
+                candidates=None if candidates is None else candidates[l],
             )
             vis.append(jnp.where(blocked, 0.0, 1.0).astype(points.dtype))
         # Named so that a checkpoint can keep it (`compute_lightmap`): under
@@ -130,6 +142,26 @@ def light_factors(
     else:
         visibility = jnp.ones_like(cos)
     return cos * fall * visibility, visibility
+
+
+def shadow_occluders(structure, world: World, tri_material):
+    """(T, 3, 3) the triangles that cast shadows: clear glass casts none (beams
+    do its caustics), so its triangles are collapsed to a point."""
+    if not structure.optics.any_dielectric:
+        return world.tri
+    glass = [m is not None for m in structure.optics.index_models]
+    clear = jnp.asarray(glass)[tri_material]
+    return jnp.where(clear[:, None, None], world.tri[:, :1], world.tri)
+
+
+def shadow_candidates(structure, data, params, world: World):
+    """Per light, the triangles its shadow rays can meet from any surface
+    (`lights.shadow_candidates`), for `light_factors`' `candidates`; None
+    without shadows or with cluster culling."""
+    if not structure.shadows or structure.light_count == 0 or "clusters" in data:
+        return None
+    occluders = shadow_occluders(structure, world, data["tri_material"])
+    return lights.shadow_candidates(structure, params, occluders, world.tri, world.normal)
 
 
 def _point_on(tri, s, t):
@@ -149,6 +181,7 @@ def compute_lightmap(structure, data, params, world: World, folded) -> Lightmap:
     """Light every texel (pure, jit-safe, chunked over texels; the texels split
     across `structure.devices` devices, `devices.split_map`)."""
     n_lights = structure.light_count
+    candidates = shadow_candidates(structure, data, params, world)
 
     def chunk(args):
         i, p, nrm, m = args
@@ -156,7 +189,15 @@ def compute_lightmap(structure, data, params, world: World, folded) -> Lightmap:
         if n_lights == 0:
             return xyz, jnp.zeros((p.shape[0], 0), p.dtype)
         factor, vis = light_factors(
-            structure, params, world, i, p, nrm, data["tri_material"], data.get("clusters")
+            structure,
+            params,
+            world,
+            i,
+            p,
+            nrm,
+            data["tri_material"],
+            data.get("clusters"),
+            candidates,
         )
         xyz = xyz + jnp.einsum("rl,rlc->rc", factor, folded.diffuse[m])
         return xyz, vis
@@ -190,7 +231,11 @@ def compute_lightmap(structure, data, params, world: World, folded) -> Lightmap:
     if not structure.pixel_shadows:
         return Lightmap(xyz, vis)
     return Lightmap(
-        xyz, vis, unshadowed=unshadowed, near_edge=near_edge(data, vis, structure.devices)
+        xyz,
+        vis,
+        unshadowed=unshadowed,
+        near_edge=near_edge(data, vis, structure.devices),
+        occluders=None if candidates is None else tuple(candidates),
     )
 
 

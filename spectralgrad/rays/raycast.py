@@ -26,7 +26,15 @@ import numpy as np
 
 from spectralgrad.rays import accel
 
-__all__ = ["Hit", "intersect", "nearest_hit", "pinhole_hit", "occluded", "chunked_map"]
+__all__ = [
+    "Hit",
+    "intersect",
+    "nearest_hit",
+    "pinhole_hit",
+    "occluded",
+    "shadow_candidates",
+    "chunked_map",
+]
 
 
 class Hit(NamedTuple):
@@ -117,25 +125,63 @@ def _scan_triangles(origin, direction, tri, step_fn, init, idx=None):
 
     def step(carry, xs):
         i, ai, e1i, e2i = xs
-        px = d[1] * e2i[2] - d[2] * e2i[1]
-        py = d[2] * e2i[0] - d[0] * e2i[2]
-        pz = d[0] * e2i[1] - d[1] * e2i[0]
-        det = e1i[0] * px + e1i[1] * py + e1i[2] * pz
-        inv = 1.0 / det  # inf for a parallel ray: u, v become inf/nan and fail the test
-        sx, sy, sz = o[0] - ai[0], o[1] - ai[1], o[2] - ai[2]
-        u = (sx * px + sy * py + sz * pz) * inv
-        qx = sy * e1i[2] - sz * e1i[1]
-        qy = sz * e1i[0] - sx * e1i[2]
-        qz = sx * e1i[1] - sy * e1i[0]
-        v = (d[0] * qx + d[1] * qy + d[2] * qz) * inv
-        t = (e2i[0] * qx + e2i[1] * qy + e2i[2] * qz) * inv
-        inside = (u >= -tol) & (v >= -tol) & (u + v <= 1 + tol)
+        t, u, v, inside = _moller_trumbore(o, d, ai, e1i, e2i, tol)
         return step_fn(carry, i, t, u, v, inside), None
 
     if idx is None:
         idx = jnp.arange(tri.shape[0], dtype=jnp.int32)
     out, _ = jax.lax.scan(step, init, (idx, a, e1, e2), unroll=UNROLL)
     return out
+
+
+def _moller_trumbore(o, d, ai, e1i, e2i, tol):
+    """One triangle (`ai`, edges `e1i`, `e2i`) against rays in per-component
+    form: `(t, u, v, inside)`."""
+    px = d[1] * e2i[2] - d[2] * e2i[1]
+    py = d[2] * e2i[0] - d[0] * e2i[2]
+    pz = d[0] * e2i[1] - d[1] * e2i[0]
+    det = e1i[0] * px + e1i[1] * py + e1i[2] * pz
+    inv = 1.0 / det  # inf for a parallel ray: u, v become inf/nan and fail the test
+    sx, sy, sz = o[0] - ai[0], o[1] - ai[1], o[2] - ai[2]
+    u = (sx * px + sy * py + sz * pz) * inv
+    qx = sy * e1i[2] - sz * e1i[1]
+    qy = sz * e1i[0] - sx * e1i[2]
+    qz = sx * e1i[1] - sy * e1i[0]
+    v = (d[0] * qx + d[1] * qy + d[2] * qz) * inv
+    t = (e2i[0] * qx + e2i[1] * qy + e2i[2] * qz) * inv
+    inside = (u >= -tol) & (v >= -tol) & (u + v <= 1 + tol)
+    return t, u, v, inside
+
+
+def _loop_candidates(origin, direction, tri, step_fn, init, candidates):
+    """`_scan_triangles` over only the triangles `order[:count]` of
+    `candidates`, in a loop whose trip count is `count`."""
+    order, count = candidates
+    o = [origin[:, k] for k in range(3)]
+    d = [direction[:, k] for k in range(3)]
+    tol = 16 * jnp.finfo(origin.dtype).eps
+    a = tri[:, 0]
+    e1 = tri[:, 1] - a
+    e2 = tri[:, 2] - a
+
+    # `UNROLL` triangles per iteration, as `_scan_triangles` takes them: past
+    # `count`, a zero-area triangle appended at index T, which nothing hits.
+    t_count = tri.shape[0]
+    a, e1, e2 = (jnp.concatenate([x, jnp.zeros((1, 3), x.dtype)]) for x in (a, e1, e2))
+    order = jnp.concatenate([order, jnp.full((UNROLL,), t_count, order.dtype)])
+    position = jnp.arange(t_count + UNROLL, dtype=jnp.int32)
+    order = jnp.where(position < count, order, t_count)
+
+    def body(state):
+        j, carry = state
+        for k in range(UNROLL):
+            i = order[UNROLL * j + k]
+            t, u, v, inside = _moller_trumbore(o, d, a[i], e1[i], e2[i], tol)
+            carry = step_fn(carry, i, t, u, v, inside)
+        return j + 1, carry
+
+    trips = (count + UNROLL - 1) // UNROLL
+    return jax.lax.while_loop(lambda s: s[0] < trips, body, (jnp.int32(0), init))[1]
 
 
 def _nearest_step(skip, tmin):
@@ -425,7 +471,9 @@ def pinhole_candidates(eye, basis, tri, lo_x, hi_x, lo_y, hi_y) -> Candidates:
     return Candidates(order, jnp.sum(keep, axis=1).astype(jnp.int32), k)
 
 
-def occluded(origin, direction, tmax, tri, tmin, skip=None, clusters=None) -> jax.Array:
+def occluded(
+    origin, direction, tmax, tri, tmin, skip=None, clusters=None, candidates=None
+) -> jax.Array:
     """Whether anything lies on each ray between `tmin` and `tmax` (no gradient).
 
     **Arguments:**
@@ -436,6 +484,9 @@ def occluded(origin, direction, tmax, tri, tmin, skip=None, clusters=None) -> ja
     - `tri`: (T, 3, 3) triangles; `tmin`: the self-intersection guard.
     - `skip`: optional (R,) triangle index each ray ignores.
     - `clusters`: optional (C, K) cluster table (see `accel`).
+    - `candidates`: optional `(order (T,), count)`: only the triangles
+      `order[:count]` can block these rays (`shadow_candidates`); without
+      `clusters`.
 
     **Returns:**
 
@@ -451,8 +502,11 @@ def occluded(origin, direction, tmax, tri, tmin, skip=None, clusters=None) -> ja
 
         return step
 
+    init = jnp.zeros(origin.shape[:1], bool)
+    if candidates is not None:
+        candidates = jax.lax.stop_gradient(tuple(candidates))
+        return _loop_candidates(origin, direction, tri, step_for(skip, tmax), init, candidates)
     if clusters is None:
-        init = jnp.zeros(origin.shape[:1], bool)
         return _scan_triangles(origin, direction, tri, step_for(skip, tmax), init)
 
     def kernel(o, d, extra, tri_c, ids, carry):
@@ -471,6 +525,92 @@ def occluded(origin, direction, tmax, tri, tmin, skip=None, clusters=None) -> ja
         tmax=tmax,
         per_ray=(skip, tmax),
     )
+
+
+def shadow_candidates(tri, receivers, receiver_normals, lights, eps: float, solids=None):
+    """Per light, the triangles that can block its shadow rays from any
+    receiver: `(order (L, T), count (L,))`, each light's candidates first, in
+    index order.
+
+    A shadow ray runs from a receiver point, offset by `eps` along its
+    triangle's geometric normal to the light's side (as `lightmap.light_factors`
+    and the camera's pixel shadows offset it), to the light. It can cross
+    triangle `T` only if it starts strictly behind `T`'s plane as seen from the
+    light. The side of a receiver's plane the light is on is the same at every
+    point of the receiver, so the offset is one vector per receiver triangle
+    and its lowest point relative to `T`'s plane is at a vertex: `T` is kept
+    when some other receiver's offset vertex lies more than `eps / 16` behind
+    `T`'s plane (a shadow ray that started closer than that and still crossed
+    `T` beyond `eps` would run within 4 degrees of the plane), when the light
+    is in `T`'s plane, or, for a receiver whose plane passes within `eps` of
+    the light, with either offset. The walls of a room that holds the light, a
+    floor under everything and the faces of a box resting on it are dropped; a
+    box's sides are kept (the floor lies behind them).
+
+    Of a closed solid wound outwards (`solids`) with the light outside its
+    bounding box, the faces turned away from the light are dropped too: a
+    segment from such a light into or through the solid crosses first a face
+    turned towards it, which is kept. A solid with a face that casts no shadow
+    (clear glass) or wound inwards keeps its faces. Depends on geometry and
+    light positions only; no gradient.
+
+    **Arguments:**
+
+    - `tri`: (T, 3, 3) occluders (zero-area ones are never candidates).
+    - `receivers`: (S, 3, 3) the triangles shadow rays start on, with unit
+      geometric normals `receiver_normals` (S, 3); `receivers[k]` is
+      `tri[k]` for `k < T` (a ray skips its own triangle).
+    - `lights`: (L, 4) homogeneous: a point light's position and 1, or a
+      directional light's unit direction towards it and 0.
+    - `eps`: the offset and self-intersection guard (`structure.ray_eps`).
+    - `solids`: optional static (T,) numpy int array: the closed, consistently
+      wound object (`mesh.is_closed_solid`) each triangle belongs to, numbered
+      from 0, or -1.
+    """
+    tri, receivers, receiver_normals, lights = jax.lax.stop_gradient(
+        (tri, receivers, receiver_normals, lights)
+    )
+    where, w = lights[:, :3], lights[:, 3]  # (L, 3), (L,)
+    a = tri[:, 0]
+    n = jnp.cross(tri[:, 1] - a, tri[:, 2] - a)  # (T, 3), |n| = twice the area
+    size = jnp.linalg.norm(n, axis=-1)
+    unit = n / jnp.where(size > 0, size, 1)[:, None]
+    plane = jnp.einsum("tc,tc->t", unit, a)
+    to_light = where @ unit.T - w[:, None] * plane  # (L, T): > 0 where the light is in front
+    receiver_side = where @ receiver_normals.T - w[:, None] * jnp.einsum(
+        "sc,sc->s", receiver_normals, receivers[:, 0]
+    )  # (L, S)
+    # Each receiver's vertices against each occluder's plane, lowest and highest.
+    height = jnp.einsum("tc,svc->tsv", unit, receivers) - plane[:, None, None]
+    low, high = jnp.min(height, axis=-1), jnp.max(height, axis=-1)  # (T, S)
+    cos = unit @ receiver_normals.T  # (T, S): how far the offset moves a receiver along T's normal
+    # Towards the light, the lowest offset vertex: the offset goes to the
+    # light's side of the receiver's plane, or either way when that plane
+    # passes within eps of the light.
+    toward = jnp.sign(to_light)[:, :, None]  # (L, T, 1)
+    lowest = jnp.where(toward > 0, low, -high)
+    side = jnp.sign(receiver_side)[:, None, :]  # (L, 1, S)
+    both = (jnp.abs(receiver_side) <= eps)[:, None, :]
+    shift = toward * cos * eps  # (L, T, S): what a unit offset adds, towards the light
+    lowest = lowest + jnp.where(both, -jnp.abs(shift), side * shift)
+    own = jnp.arange(tri.shape[0])[:, None] == jnp.arange(receivers.shape[0])[None, :]
+    behind = jnp.any((lowest < -eps / 16) & ~own, axis=-1)  # (L, T)
+    keep = (behind | (jnp.abs(to_light) <= eps / 16)) & (size > 0)
+    if solids is not None and np.any(solids >= 0):
+        count = int(solids.max()) + 1
+        seg = np.where(solids >= 0, solids, count)  # the last segment: no solid
+        volume = jax.ops.segment_sum(
+            jnp.einsum("tc,tc->t", a, jnp.cross(tri[:, 1], tri[:, 2])), seg, count + 1
+        )
+        box_lo = jax.ops.segment_min(jnp.min(tri, axis=1), seg, count + 1)  # (N + 1, 3)
+        box_hi = jax.ops.segment_max(jnp.max(tri, axis=1), seg, count + 1)
+        solid = jax.ops.segment_min((size > 0).astype(jnp.int32), seg, count + 1) > 0
+        beyond = (where[:, None] < box_lo - 4 * eps) | (where[:, None] > box_hi + 4 * eps)
+        outside = (w[:, None] == 0) | jnp.any(beyond, axis=-1)  # (L, N + 1)
+        rule = (outside & (volume > 0) & solid).at[:, count].set(False)[:, seg]  # (L, T)
+        keep = keep & ~(rule & (to_light < -eps / 16))
+    order = jnp.argsort(~keep, axis=1, stable=True).astype(jnp.int32)
+    return order, jnp.sum(keep, axis=1).astype(jnp.int32)
 
 
 def chunked_map(fn, args, chunk: int):

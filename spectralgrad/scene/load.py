@@ -32,7 +32,7 @@ import numpy as np
 from spectralgrad.config.paths import set_by_path
 from spectralgrad.config.validate import validate
 from spectralgrad.errors import ConfigError, suggest
-from spectralgrad.geometry.mesh import is_closed, load_mesh, primitive
+from spectralgrad.geometry.mesh import is_closed, is_closed_solid, load_mesh, primitive
 from spectralgrad.geometry.texture import (
     TexelBudgetError,
     canonical_vertex_order,
@@ -244,13 +244,14 @@ class _Objects:
     density: np.ndarray  # (T,) texels per unit
     max_res: np.ndarray  # (T,) texels per edge at most
     two_sided: list[bool]
+    closed: list[bool]
 
 
 def _objects(cfg: dict, base_dir: pathlib.Path, dtype: np.dtype) -> _Objects:
     """Local triangles per object, in canonical vertex order, and their transforms."""
     material_index = {m: i for i, m in enumerate(cfg["materials"])}
     tris, normals, tri_material, slices, surfaces = [], [], [], [], []
-    tri_density, tri_max_res, two_sided = [], [], []
+    tri_density, tri_max_res, two_sided, closed = [], [], [], []
     params = {}
     start = 0
     for name, obj in cfg["objects"].items():
@@ -282,6 +283,7 @@ def _objects(cfg: dict, base_dir: pathlib.Path, dtype: np.dtype) -> _Objects:
         if two is None:
             two = obj["type"] == "quad" or (obj["type"] == "mesh" and not is_closed(mesh))
         two_sided.append(bool(two))
+        closed.append(is_closed_solid(mesh))
         density, cap = texel_settings(cfg["render"], obj)
         tri_density.append(np.full(len(local), density))
         tri_max_res.append(np.full(len(local), cap))
@@ -300,6 +302,7 @@ def _objects(cfg: dict, base_dir: pathlib.Path, dtype: np.dtype) -> _Objects:
         density=np.concatenate(tri_density),
         max_res=np.concatenate(tri_max_res),
         two_sided=two_sided,
+        closed=closed,
     )
 
 
@@ -476,6 +479,7 @@ def _structure(cfg, params, data, objects, optics, spectra, grid_note, fine) -> 
         direct_light=r["direct_light"],
         fine_grid=fine,
         object_two_sided=tuple(objects.two_sided),
+        object_closed=tuple(objects.closed),
         pixel_shadows_requested=r["pixel_shadows"],
         devices=resolve_devices(r["devices"]),
     )

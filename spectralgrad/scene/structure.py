@@ -72,6 +72,10 @@ class Structure:
     # Per object, objects.NAME.two_sided: its triangles have a second set of
     # texels for their back side (`two_sided_layout`).
     object_two_sided: tuple[bool, ...] = ()
+    # Per object, whether its mesh is a closed, consistently wound solid
+    # (`mesh.is_closed_solid`): its faces turned away from a light outside it
+    # need no shadow rays (`raycast.shadow_candidates`).
+    object_closed: tuple[bool, ...] = ()
     # render.pixel_shadows (see `pixel_shadows`).
     pixel_shadows_requested: bool = False
     # render.devices, resolved: the devices each pass splits its rays across
