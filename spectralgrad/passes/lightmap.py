@@ -108,7 +108,7 @@ def light_factors(
     - `points`, `normals`: (R, 3) positions and shading normals.
     - `tri_material`: (T,) material per triangle; needed when the scene has glass.
     - `candidates`: optional per light `(order, count)`, the triangles its
-      shadow rays can meet (`shadow_occluders`); without, every triangle.
+      shadow rays can meet (`shadow_candidates`); without, every triangle.
 
     **Returns:**
 
