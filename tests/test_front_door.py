@@ -154,6 +154,11 @@ def test_sigint_at_any_moment_exits_130_and_writes_nothing(scene_file, tmp_path)
             # Still importing the package: Python's own KeyboardInterrupt, which a
             # shell reports as 130.
             assert "KeyboardInterrupt" in err
+        elif "init_import_site" in err:
+            # Still starting the interpreter (its `site` module, before any of
+            # the package's code): Python ends a KeyboardInterrupt there as a
+            # fatal startup error, exit 1.
+            assert proc.returncode == 1 and "KeyboardInterrupt" in err, err
         else:
             assert proc.returncode == 130, err
             assert one_line(err) == "spectralgrad: interrupted"
