@@ -206,11 +206,16 @@ def primitive(kind: str, options: Mapping[str, object], where: str) -> Mesh:
     return _mesh([_box_side(1, 1) * [1.0, 0.0, 1.0]], ["face0"])
 
 
+def _merged_faces(mesh: Mesh) -> np.ndarray:
+    """(F, 3) faces over vertices merged by position (to 1e-9)."""
+    _, ids = np.unique(np.round(mesh.vertices, 9), axis=0, return_inverse=True)
+    return np.asarray(ids).reshape(-1)[mesh.faces]
+
+
 def is_closed(mesh: Mesh) -> bool:
     """Whether every edge of `mesh` (vertices compared by position) borders exactly
     two triangles: a closed solid, whose inside no camera outside it sees."""
-    _, ids = np.unique(np.round(mesh.vertices, 9), axis=0, return_inverse=True)
-    f = np.asarray(ids).reshape(-1)[mesh.faces]
+    f = _merged_faces(mesh)
     edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
     _, counts = np.unique(edges, axis=0, return_counts=True)
     return bool(len(counts)) and bool(np.all(counts == 2))
@@ -222,8 +227,7 @@ def is_closed_solid(mesh: Mesh) -> bool:
     its faces' normals all point out of it or all into it. A shadow ray from a
     light outside such a solid meets first a face that faces the light
     (`raycast.shadow_candidates`)."""
-    _, ids = np.unique(np.round(mesh.vertices, 9), axis=0, return_inverse=True)
-    f = np.asarray(ids).reshape(-1)[mesh.faces]
+    f = _merged_faces(mesh)
     if len(f) == 0 or np.any((f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0])):
         return False
     directed = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])

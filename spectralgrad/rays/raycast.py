@@ -114,14 +114,7 @@ def _scan_triangles(origin, direction, tri, step_fn, init, idx=None):
     XLA:CPU vectorises per-component (R,) arrays far better than (R, 3) ones
     (about 17x on the room scene), so the hot loop never forms a 3-vector.
     """
-    o = [origin[:, k] for k in range(3)]
-    d = [direction[:, k] for k in range(3)]
-    # Rounding can put a ray through a shared edge outside both triangles; a
-    # relative tolerance of a few ulps closes that crack (an overlap is harmless).
-    tol = 16 * jnp.finfo(origin.dtype).eps
-    a = tri[:, 0]
-    e1 = tri[:, 1] - a
-    e2 = tri[:, 2] - a
+    o, d, tol, a, e1, e2 = _per_component(origin, direction, tri)
 
     def step(carry, xs):
         i, ai, e1i, e2i = xs
@@ -132,6 +125,18 @@ def _scan_triangles(origin, direction, tri, step_fn, init, idx=None):
         idx = jnp.arange(tri.shape[0], dtype=jnp.int32)
     out, _ = jax.lax.scan(step, init, (idx, a, e1, e2), unroll=UNROLL)
     return out
+
+
+def _per_component(origin, direction, tri):
+    """What the triangle loops read: the rays' components, the inside test's
+    tolerance, and each triangle's first corner and two edges."""
+    o = [origin[:, k] for k in range(3)]
+    d = [direction[:, k] for k in range(3)]
+    # Rounding can put a ray through a shared edge outside both triangles; a
+    # relative tolerance of a few ulps closes that crack (an overlap is harmless).
+    tol = 16 * jnp.finfo(origin.dtype).eps
+    a = tri[:, 0]
+    return o, d, tol, a, tri[:, 1] - a, tri[:, 2] - a
 
 
 def _moller_trumbore(o, d, ai, e1i, e2i, tol):
@@ -157,13 +162,7 @@ def _loop_candidates(origin, direction, tri, step_fn, init, candidates):
     """`_scan_triangles` over only the triangles `order[:count]` of
     `candidates`, in a loop whose trip count is `count`."""
     order, count = candidates
-    o = [origin[:, k] for k in range(3)]
-    d = [direction[:, k] for k in range(3)]
-    tol = 16 * jnp.finfo(origin.dtype).eps
-    a = tri[:, 0]
-    e1 = tri[:, 1] - a
-    e2 = tri[:, 2] - a
-
+    o, d, tol, a, e1, e2 = _per_component(origin, direction, tri)
     # `UNROLL` triangles per iteration, as `_scan_triangles` takes them: past
     # `count`, a zero-area triangle appended at index T, which nothing hits.
     t_count = tri.shape[0]
