@@ -73,3 +73,16 @@ def test_a_beam_that_reaches_no_lit_surface_says_where_its_power_went():
     assert found[0][1].startswith("beams.sun: no power reaches a lit surface: 100 % left the scene")
     assert [w.category for w in caught] == [diagnostics.BeamLostWarning]
     assert diagnostics.check_scene(sg.load_scene(_prism()), warn=False) == []
+
+
+@pytest.mark.parametrize("config", ["configs/room.toml", "configs/prism.toml"])
+def test_loading_a_scene_compiles_a_few_programs(config):
+    """Load-time values (the checks' spectra, the objects' placement, the
+    params cast to the render's dtype) are computed by whole compiled programs
+    or on the host, not operation by operation: eagerly, each `jnp` operation
+    compiles a program of its own, 123 of them and 5 s on the room. Counted in
+    a fresh process, whose in-memory caches are empty."""
+    from experiments import bench_load
+
+    row = bench_load.measure(config, info=False)
+    assert row["compiles"] <= 12, row

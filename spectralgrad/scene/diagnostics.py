@@ -73,17 +73,24 @@ class BackFaceWarning(SceneWarning):
     """The camera sees a one-sided surface from behind."""
 
 
+@functools.partial(jax.jit, static_argnums=0)
+def _light_spectra(specs, params, edges):
+    """Every light's bin averages, as one compiled program: evaluated eagerly,
+    each operation of the spectra would compile on its own (about 5 s for the
+    room's three lights on this machine, 2026-12-18), on every load."""
+    return [evaluate_spectrum(spec, p, edges) for spec, p in zip(specs, params)]
+
+
 def source_warnings(scene) -> list[tuple[type, str]]:
     """Lights and beams that emit nothing in the grid (cheap: no tracing)."""
     s, p = scene.structure, scene.params
     edges = np.asarray(scene.data["edges"])
     out = []
     grid = f"the wavelength grid ({edges[0]:g}-{edges[-1]:g} nm)"
-    for name in s.light_names:
+    specs = tuple(s.spectrum_spec(f"lights.{name}.spectrum") for name in s.light_names)
+    values = _light_spectra(specs, [p["lights"][n]["spectrum"] for n in s.light_names], edges)
+    for name, spec in zip(s.light_names, values):
         light = p["lights"][name]
-        spec = evaluate_spectrum(
-            s.spectrum_spec(f"lights.{name}.spectrum"), light["spectrum"], edges
-        )
         if float(light["intensity"]) > 0 and not np.any(np.asarray(spec) > 0):
             out.append((DarkSourceWarning, f"lights.{name}: its spectrum is zero in all of {grid}"))
     for b, name in enumerate(s.optics.beam_names):

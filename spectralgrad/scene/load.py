@@ -26,7 +26,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from spectralgrad.config.paths import set_by_path
@@ -247,6 +246,11 @@ class _Objects:
     closed: list[bool]
 
 
+# One compiled program per mesh size: `transform` run eagerly compiles each of
+# its operations on its own, about a second for the room's five objects.
+_place = jax.jit(transform)
+
+
 def _objects(cfg: dict, base_dir: pathlib.Path, dtype: np.dtype) -> _Objects:
     """Local triangles per object, in canonical vertex order, and their transforms."""
     material_index = {m: i for i, m in enumerate(cfg["materials"])}
@@ -261,7 +265,7 @@ def _objects(cfg: dict, base_dir: pathlib.Path, dtype: np.dtype) -> _Objects:
         vn = mesh.vertex_normals[mesh.faces]
         params[name] = {k: _vec(obj[k]) for k in ("position", "scale", "rotation")}
         world = np.asarray(
-            transform(
+            _place(
                 local.reshape(-1, 3),
                 _vec(obj["position"]),
                 _vec(obj["scale"]),
@@ -510,8 +514,10 @@ def _finish(structure, data, params, cfg, base_dir, surfaces) -> Scene:
     """The scene, its values cast to the render's precision and checked."""
     dtype = np.dtype(structure.dtype)
     checks.check_range(params, dtype)
-    params = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), params)
-    data = {k: jnp.asarray(v) for k, v in data.items()}
+    # Cast on the host and put on the device: `jnp.asarray` compiles a program
+    # per shape and dtype (tens of ms each, every load).
+    params = jax.tree_util.tree_map(lambda x: jax.device_put(np.asarray(x, dtype)), params)
+    data = {k: jax.device_put(np.asarray(v)) for k, v in data.items()}
     scene = Scene(structure, data, params, cfg, base_dir, tuple(surfaces))
     checks.check_reflectances(scene)
     checks.check_measured_fluorescence(scene)
