@@ -78,12 +78,12 @@ def main(argv=None) -> None:
     args = p.parse_args(argv)
     configs = args.configs or [str(c.relative_to(ROOT)) for c in scene_configs()]
     heads = ("import", "load", "compiles", "in XLA", "info")
-    print(f"{'config':28s} " + " ".join(f"{h:>8s}" for h in heads))
+    print(f"{'config':32s} " + " ".join(f"{h:>8s}" for h in heads))
     for config in configs:
         rows = [measure(config) for _ in range(args.rounds)]
         med = {k: statistics.median(r[k] for r in rows) for k in rows[0]}
         print(
-            f"{config:28s} {med['import_s']:7.2f}s {med['load_s']:7.2f}s "
+            f"{config:32s} {med['import_s']:7.2f}s {med['load_s']:7.2f}s "
             f"{med['compiles']:8.0f} {med['compile_s']:7.2f}s {med['info_s']:7.2f}s"
         )
 

@@ -18,7 +18,7 @@ from spectralgrad.config.paths import get_by_path
 from spectralgrad.errors import ConfigError
 from spectralgrad.scene.structure import Scene, Structure
 from spectralgrad.spectra import fluorescence
-from spectralgrad.spectra.spectrum import evaluate_spectrum
+from spectralgrad.spectra.spectrum import evaluate_spectra
 
 __all__ = [
     "check_extent",
@@ -69,24 +69,23 @@ def check_range(params: dict, dtype: np.dtype, prefix: str = "") -> None:
 
 def check_reflectances(scene: Scene) -> None:
     """Reflectances must lie in [0, 1]: a surface may not reflect more than it receives."""
-    for name in scene.structure.material_names:
-        for term in ("diffuse", "ambient", "specular"):
-            path = f"materials.{name}.{term}"
-            if path not in dict(scene.structure.spectra):
-                continue
-            values = np.asarray(
-                evaluate_spectrum(
-                    scene.structure.spectrum_spec(path),
-                    get_by_path(scene.params, path),
-                    scene.data["edges"],
-                )
+    spectra = dict(scene.structure.spectra)
+    paths = [
+        f"materials.{name}.{term}"
+        for name in scene.structure.material_names
+        for term in ("diffuse", "ambient", "specular")
+        if f"materials.{name}.{term}" in spectra
+    ]
+    specs = tuple(spectra[path] for path in paths)
+    params = [get_by_path(scene.params, path) for path in paths]
+    for path, values in zip(paths, evaluate_spectra(specs, params, scene.data["edges"])):
+        values = np.asarray(values)
+        if values.min() < 0 or values.max() > 1 + 1e-6:
+            raise ConfigError(
+                path,
+                "a reflectance must lie in [0, 1]",
+                values.max() if values.max() > 1 else values.min(),
             )
-            if values.min() < 0 or values.max() > 1 + 1e-6:
-                raise ConfigError(
-                    path,
-                    "a reflectance must lie in [0, 1]",
-                    values.max() if values.max() > 1 else values.min(),
-                )
 
 
 def check_measured_fluorescence(scene: Scene) -> None:
@@ -96,9 +95,8 @@ def check_measured_fluorescence(scene: Scene) -> None:
         if kind != "dense":
             continue
         path = f"materials.{name}.diffuse"
-        kd = np.asarray(
-            evaluate_spectrum(s.spectrum_spec(path), get_by_path(scene.params, path), s.grid.edges)
-        )
+        spec, params = s.spectrum_spec(path), get_by_path(scene.params, path)
+        kd = np.asarray(evaluate_spectra((spec,), [params], s.grid.edges)[0])
         emitted = fluorescence.photon_fractions(scene.data[f"reradiation.{name}"], s.grid.edges)
         total = kd + emitted
         if total.max() > 1 + 1e-6:

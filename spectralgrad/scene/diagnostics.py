@@ -36,7 +36,7 @@ from spectralgrad.geometry.world import build_world
 from spectralgrad.optics import dielectric
 from spectralgrad.passes import camera
 from spectralgrad.rays import raycast
-from spectralgrad.spectra.spectrum import evaluate_spectrum
+from spectralgrad.spectra.spectrum import evaluate_spectra
 
 __all__ = [
     "SceneWarning",
@@ -73,14 +73,6 @@ class BackFaceWarning(SceneWarning):
     """The camera sees a one-sided surface from behind."""
 
 
-@functools.partial(jax.jit, static_argnums=0)
-def _light_spectra(specs, params, edges):
-    """Every light's bin averages, as one compiled program: evaluated eagerly,
-    each operation of the spectra would compile on its own (about 5 s for the
-    room's three lights on this machine, 2026-12-18), on every load."""
-    return [evaluate_spectrum(spec, p, edges) for spec, p in zip(specs, params)]
-
-
 def source_warnings(scene) -> list[tuple[type, str]]:
     """Lights and beams that emit nothing in the grid (cheap: no tracing)."""
     s, p = scene.structure, scene.params
@@ -88,7 +80,7 @@ def source_warnings(scene) -> list[tuple[type, str]]:
     out = []
     grid = f"the wavelength grid ({edges[0]:g}-{edges[-1]:g} nm)"
     specs = tuple(s.spectrum_spec(f"lights.{name}.spectrum") for name in s.light_names)
-    values = _light_spectra(specs, [p["lights"][n]["spectrum"] for n in s.light_names], edges)
+    values = evaluate_spectra(specs, [p["lights"][n]["spectrum"] for n in s.light_names], edges)
     for name, spec in zip(s.light_names, values):
         light = p["lights"][name]
         if float(light["intensity"]) > 0 and not np.any(np.asarray(spec) > 0):

@@ -61,7 +61,7 @@ from spectralgrad.spectra.spectrum import (
     WavelengthGrid,
     _erf_difference,
     bin_tabulated,
-    evaluate_spectrum,
+    evaluate_spectra,
     gaussian_bins,
     parse_spectrum,
 )
@@ -323,10 +323,6 @@ def resample_matrix(excitation, emission, values, grid: WavelengthGrid) -> np.nd
 # ------------------------------------------------------------------ the UV grid
 
 
-# One compiled program per probed spectrum, not one per operation of it.
-_probe_bins = jax.jit(evaluate_spectrum, static_argnums=0)
-
-
 def _uv_fraction(value, where, base_dir, end) -> float:
     """UV (300-360 nm) power of a source spectrum as a fraction of its visible power."""
     if isinstance(value, int | float) and not isinstance(value, bool):
@@ -335,7 +331,7 @@ def _uv_fraction(value, where, base_dir, end) -> float:
         return 0.0
     probe = WavelengthGrid(UV_START, max(end, VISIBLE_START + 1.0), 200)
     spec, leaves = parse_spectrum(value, where, base_dir, probe)
-    values = np.abs(np.asarray(_probe_bins(spec, leaves, probe.edges), np.float64))
+    values = np.abs(np.asarray(evaluate_spectra((spec,), [leaves], probe.edges)[0], np.float64))
     uv = probe.centres < VISIBLE_START
     visible = values[~uv].sum()
     total = values[uv].sum()

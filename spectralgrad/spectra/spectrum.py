@@ -11,6 +11,7 @@ Wavelengths are always in nanometres.
 
 from __future__ import annotations
 
+import functools
 import math
 import numbers
 import pathlib
@@ -18,6 +19,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.scipy.special import erf, erfc
@@ -39,6 +41,7 @@ __all__ = [
     "read_spectrum_csv",
     "parse_spectrum",
     "evaluate_spectrum",
+    "evaluate_spectra",
 ]
 
 DEFAULT_CHART = "ColorChecker N Ohta"
@@ -568,3 +571,22 @@ def evaluate_spectrum(spec: SpectrumSpec, params: Mapping[str, Any], edges) -> j
     if "scale" in params:
         out = out * params["scale"]
     return out.astype(dtype)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def evaluate_spectra(specs: tuple[SpectrumSpec, ...], params: list, edges) -> list[jnp.ndarray]:
+    """`evaluate_spectrum` of several spectra as one compiled program, for
+    concrete values (load-time checks and probes): run eagerly, each operation
+    of a spectrum compiles a program of its own, tens of milliseconds each.
+
+    **Arguments:**
+
+    - `specs`: a tuple of static specs (the program is compiled once per tuple).
+    - `params`: a list of their params, one dict per spec.
+    - `edges`: bin edges in nm, shape `(bins + 1,)`.
+
+    **Returns:**
+
+    A list of `(bins,)` arrays, one per spec.
+    """
+    return [evaluate_spectrum(spec, p, edges) for spec, p in zip(specs, params)]
