@@ -48,8 +48,10 @@ optional (`pip install -e '.[luxcore]'`); the export needs only spectralgrad.
 
 from __future__ import annotations
 
+import concurrent.futures
 import json
 import math
+import multiprocessing
 import os
 import pathlib
 import random
@@ -286,12 +288,27 @@ def _pyluxcore():
 def luxcore_render(desc, seconds, snapshots=(), seed=1, threads=None, mono_nm=None):
     """One LuxCore run of `seconds` (wall clock from Start), the film read at each snapshot.
 
+    The run is in a child process of its own, started fresh (`spawn`): loading
+    pyluxcore's library replaces the process's `malloc` with TBB's malloc
+    proxy, and memory that JAX's runtime took before is then handed to the
+    other allocator, so a process that renders with both aborts at exit
+    ("free(): invalid pointer", exit 134). The child imports no JAX work.
+
     **Returns:**
 
     `(snaps, info)`: `snaps` a list of dicts `{"t": wall seconds since Start() was
     called, "engine_s", "samples", "image" (H, W, 3) linear RGB, top row first}`,
     the last one at the end of the run; `info` the version and threads.
     """
+    context = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(1, mp_context=context) as child:
+        args = (desc, seconds, tuple(snapshots), seed, threads, mono_nm, LOG["path"])
+        return child.submit(_luxcore_render, *args).result()
+
+
+def _luxcore_render(desc, seconds, snapshots, seed, threads, mono_nm, log_path):
+    """`luxcore_render`'s run, in the child process."""
+    LOG["path"] = log_path
     with _LuxLog():
         lux = _pyluxcore()
         config_text, scene_text = luxcore_properties(desc, seed, threads, None, mono_nm)

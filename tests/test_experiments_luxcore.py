@@ -11,7 +11,10 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import pathlib
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -172,8 +175,20 @@ def test_luxcore_curve_removes_the_reference_noise():
 
 @pytest.mark.slow
 def test_quick_run(tmp_path):
+    """As a user runs it, in a process of its own: it ends with exit 0 (a
+    process that loads pyluxcore's TBB malloc proxy after JAX has allocated
+    aborts at exit, "free(): invalid pointer", unless LuxCore runs in a child)."""
     pytest.importorskip("pyluxcore")
-    results = vl.main(["--quick", "--out", str(tmp_path)])
+    done = subprocess.run(
+        [sys.executable, "-m", "experiments.vs_luxcore", "--quick", "--out", str(tmp_path)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        env=dict(os.environ, SPECTRALGRAD_XLA_CACHE="off"),
+        timeout=900,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    results = json.loads((tmp_path / "vs_luxcore.json").read_text())
     assert {"vs_luxcore.json", "vs_luxcore_plot.png", "vs_luxcore_images.png"} <= {
         p.name for p in tmp_path.iterdir()
     }
