@@ -10,6 +10,7 @@ from __future__ import annotations
 import functools
 import pathlib
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -163,8 +164,13 @@ def to_uint8(linear_rgb) -> np.ndarray:
 
     A numpy `uint8` array of the same shape: `round(255 * encode_srgb(linear))`.
     """
-    encoded = np.asarray(encode_srgb(linear_rgb), dtype=np.float64)
+    encoded = np.asarray(_encode_srgb_jit(linear_rgb), dtype=np.float64)
     return np.rint(encoded * 255.0).astype(np.uint8)
+
+
+# One program per image shape for `to_uint8`: eagerly, each operation of
+# `encode_srgb` compiles one of its own, on every image a new process writes.
+_encode_srgb_jit = jax.jit(encode_srgb)
 
 
 def delta_e_2000(xyz_a, xyz_b, white_xyz) -> np.ndarray:
