@@ -22,9 +22,8 @@ import subprocess
 import sys
 import time
 
-from experiments.render_all import CONFIGS, scene_configs
-
-ROOT = CONFIGS.parent
+from experiments.bench_memory import CLI, ROOT
+from experiments.render_all import scene_configs
 
 CHILD = """
 import json, sys, time
@@ -59,7 +58,7 @@ def measure(config: str, info: bool = True) -> dict:
         return row
     start = time.perf_counter()
     shown = subprocess.run(
-        [sys.executable, "-m", "spectralgrad", "info", config],
+        [*CLI, "info", config],
         capture_output=True,
         text=True,
         env=env,

@@ -153,6 +153,11 @@ def decode_srgb(encoded) -> jnp.ndarray:
     return jnp.where(v > 0.04045, ((v + 0.055) / 1.055) ** 2.4, v / 12.92)
 
 
+# One program per image shape for `to_uint8`: eagerly, each operation of
+# `encode_srgb` compiles one of its own, on every image a new process writes.
+_encode_srgb_jit = jax.jit(encode_srgb)
+
+
 def to_uint8(linear_rgb) -> np.ndarray:
     """Encode linear sRGB to 8-bit sRGB for an image file.
 
@@ -166,11 +171,6 @@ def to_uint8(linear_rgb) -> np.ndarray:
     """
     encoded = np.asarray(_encode_srgb_jit(linear_rgb), dtype=np.float64)
     return np.rint(encoded * 255.0).astype(np.uint8)
-
-
-# One program per image shape for `to_uint8`: eagerly, each operation of
-# `encode_srgb` compiles one of its own, on every image a new process writes.
-_encode_srgb_jit = jax.jit(encode_srgb)
 
 
 def delta_e_2000(xyz_a, xyz_b, white_xyz) -> np.ndarray:
