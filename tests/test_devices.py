@@ -139,6 +139,35 @@ def test_rays_are_split_and_uneven_shares_are_padded():
     assert all(count > 0 for count in out["gathers"].values()), out["gathers"]
 
 
+def test_a_two_stage_fit_on_two_devices_compiles_its_step_once():
+    """A step's inputs keep one layout from step to step and from stage to
+    stage: fed the solver state as XLA laid out each call's outputs, a
+    two-stage fit on two devices compiled its step three times (one device:
+    once)."""
+    out = _child(
+        """
+        from spectralgrad.fit import steps
+        free = [sg.Free("materials.paper.diffuse.value", initial=0.4, bounds=(0.0, 1.0))]
+        stages = [sg.Stage("cumsum", axis="y", max_steps=3), sg.Stage("pixel", max_steps=3)]
+        out = {}
+        for devices in (2, 1):
+            scene = sg.load_scene("tests/data/tiny_scene.toml", [("render.devices", devices)])
+            before = steps.step_state._cached._cache_size()
+            res = sg.fit(scene, None, free, stages=stages)
+            out[devices] = {
+                "compiles": steps.step_state._cached._cache_size() - before,
+                "stage_steps": [s["steps"] for s in res.stages],
+                "value": float(np.ravel(res.values["materials.paper.diffuse.value"])[0]),
+            }
+        print(json.dumps(out))
+        """
+    )
+    two, one = out["2"], out["1"]
+    assert min(two["stage_steps"]) >= 2, two  # each stage stepped on its own state
+    assert two["compiles"] == 1 and one["compiles"] == 1, out
+    assert two["value"] == pytest.approx(one["value"], rel=1e-9), out
+
+
 def test_render_devices_is_checked():
     from spectralgrad.errors import ConfigError
     from spectralgrad.scene.load import load_scene

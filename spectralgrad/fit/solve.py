@@ -43,6 +43,7 @@ from spectralgrad.fit.result import FitResult
 from spectralgrad.fit.spec import SOLVERS, Free, Noise, Stage, Target, check_stage
 from spectralgrad.fit.targets import target_images
 from spectralgrad.fit.uncertainty import standard_errors
+from spectralgrad.passes.devices import replicated
 from spectralgrad.scene.structure import Scene
 
 __all__ = ["fit", "run_stage"]
@@ -127,11 +128,19 @@ def run_stage(run: _Run, k: int, stage: Stage) -> None:
     # uncertainty needs; other stages' states do not.
     reusable = run.solver != "bfgs" and stage.residual == "pixel"
     run.held = None
-    y = run.y
-    leaves = steps.init_state(run.opt, problem, y, args)
+    # The point and the state in one layout on every step (`replicated`): on
+    # several devices XLA lays out `init_state`'s and `step_state`'s outputs
+    # differently, and fed back as they came they compiled the step up to
+    # three times a fit (`configs/fit_dispersion.toml` on two CPU devices: 28,
+    # 31 and 40 s where one compile serves both stages). The state is small
+    # (its Jacobian is 0.4 MB for that fit), so gathering it costs little.
+    devices = max(s.devices for s in run.structures)
+    y = replicated(run.y, devices)
+    leaves = replicated(steps.init_state(run.opt, problem, y, args), devices)
     for step in range(stage.max_steps or run.max_steps):
         t0 = time.perf_counter()
         new_y, leaves, done, result, loss = steps.step_state(run.opt, problem, y, args, leaves)
+        leaves = replicated(leaves, devices)
         done, loss = bool(done), float(loss)
         if run.total_steps == 0:
             run.first_step_time = time.perf_counter() - t0
@@ -148,7 +157,7 @@ def run_stage(run: _Run, k: int, stage: Stage) -> None:
                 stage_best, stall = loss, 0
             else:
                 stall += 1
-        y = new_y
+        y = replicated(new_y, devices)
         failed = not bool(result == optx.RESULTS.successful)
         if not (failed or done) and stall >= run.patience:
             done = stalled = True

@@ -30,9 +30,9 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, PartitionSpec
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-__all__ = ["AXIS", "mesh", "on_devices", "split_map", "split_sum", "chunk_for"]
+__all__ = ["AXIS", "mesh", "on_devices", "replicated", "split_map", "split_sum", "chunk_for"]
 
 AXIS = "rays"
 
@@ -67,6 +67,18 @@ def on_devices(fn, count: int):
         )(*args)
 
     return run
+
+
+def replicated(tree, count: int):
+    """The arrays of `tree` replicated on the first `count` devices, as every
+    pass returns its arrays (1: as they are). A program compiled for inputs in
+    one layout is compiled again for another, so values fed back into a
+    compiled function call after call (a fit's solver state) are given this
+    one layout rather than whatever layout XLA chose for the previous call's
+    outputs."""
+    if count == 1:
+        return tree
+    return jax.device_put(tree, NamedSharding(mesh(count), PartitionSpec()))
 
 
 def split_map(fn, rows, count: int):
