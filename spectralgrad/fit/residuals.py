@@ -155,7 +155,16 @@ class Problem(eqx.Module):
             # The variants one after another (`lax.map`, not `vmap`): under vmap
             # the renderer's `lax.cond`s (glass bounces only some rays need)
             # become selects that run every branch, 3x slower on the prism.
-            images = jax.lax.map(lambda dp, one=one: one(*dp), (data, params))
+            # A group of one variant (most fits) renders it directly: a loop
+            # of one iteration is linearised, partially evaluated and
+            # transposed as a loop, which made tracing a fit's step 20 % and
+            # compiling it 30 % slower (configs/fit_dispersion.toml, one CPU
+            # device: 10.8 and 19.4 s against 8.7 and 13.8 s).
+            if jax.tree_util.tree_leaves(params)[0].shape[0] == 1:
+                first = jax.tree_util.tree_map(lambda a: a[0], (data, params))
+                images = one(*first)[None]
+            else:
+                images = jax.lax.map(lambda dp, one=one: one(*dp), (data, params))
             diff = (images - target) * jnp.sqrt(weight).astype(images.dtype)[:, None, None, None]
             out.append(apply_operators(ops, diff).reshape(-1))
         r = jnp.concatenate(out).astype(x.dtype)
