@@ -105,15 +105,18 @@ bounds = [1.0, 100.0]
 
 # Prints `estimated_fit_bytes` of the fit config in argv[1] (`--set`s after
 # it), with the CPU shown as `spectralgrad fit` shows it, so that
-# `render.devices = "auto"` resolves as in the fit itself.
+# `render.devices = "auto"` resolves as in the fit itself, and with the
+# devices a fit from one start runs on (`one_start_spec`).
 FIT_ESTIMATE = """
 import sys
 from spectralgrad.cli.devices import show_cpu_devices
 show_cpu_devices()
 from spectralgrad.config.paths import parse_assignment
 from spectralgrad.fit.config import load_fit_config
+from spectralgrad.fit.starts import one_start_spec
 from spectralgrad.scene.checks import estimated_fit_bytes
 spec = load_fit_config(sys.argv[1], [parse_assignment(s) for s in sys.argv[2:]])
+spec = one_start_spec(spec)  # the devices `spectralgrad fit` runs one start on
 print(estimated_fit_bytes([t.scene.structure for t in spec.targets]))
 """
 

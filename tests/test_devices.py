@@ -168,6 +168,29 @@ def test_a_two_stage_fit_on_two_devices_compiles_its_step_once():
     assert two["value"] == pytest.approx(one["value"], rel=1e-9), out
 
 
+def test_one_start_renders_on_one_cpu_device_unless_told_all():
+    """`fit --devices` for a fit from one start: on a CPU, auto and 1 put
+    every scene on the first device; all keeps `render.devices`."""
+    out = _child(
+        """
+        from spectralgrad.fit.config import load_fit_config
+        from spectralgrad.fit.starts import one_start_spec
+        spec = load_fit_config("tests/data/fit_tiny.toml")
+        out = {"loaded": spec.scene.structure.devices}
+        for choice in ("auto", "1", "all"):
+            one = one_start_spec(spec, choice)
+            scenes = [s for s in [one.scene] + [t.scene for t in one.targets] if s is not None]
+            out[choice] = sorted({s.structure.devices for s in scenes})
+            leaves = jax.tree_util.tree_leaves([s.params for s in scenes])
+            out[choice + " on"] = sorted({str(d) for x in leaves for d in x.devices()})
+        print(json.dumps(out))
+        """
+    )
+    assert out["loaded"] == 2
+    assert out["auto"] == out["1"] == [1] and out["auto on"] == ["cpu:0"], out
+    assert out["all"] == [2], out
+
+
 def test_render_devices_is_checked():
     from spectralgrad.errors import ConfigError
     from spectralgrad.scene.load import load_scene

@@ -37,6 +37,7 @@ from spectralgrad.fit.starts import (
     best_start,
     deal,
     draw_starts,
+    one_start_spec,
     pack_batch,
     run_starts,
     spread,
@@ -205,6 +206,8 @@ def _prepare(args, overrides, progress, writer: bool):
     out = _check_output_dir(args.output) if writer else pathlib.Path(args.output)
     with progress.step(f"loading {args.config}"):
         spec = load_fit_config(args.config, overrides)
+        if count == 1:
+            spec = one_start_spec(spec, args.devices)
         check_fit_memory([t.scene.structure for t in spec.targets])
     kw = {}
     if args.solver is not None:

@@ -110,8 +110,9 @@ def _parser() -> argparse.ArgumentParser:
         "--devices",
         choices=("auto", "all", "1"),
         default="auto",
-        help="devices the starts are spread over, each its own starts: all, 1, or auto "
-        "(all, except on a CPU, where one measured faster; default)",
+        help="devices the fit runs on: a batch's starts are spread over them, each device its "
+        "own starts; one start's renders split across them (all: as render.devices says): "
+        "all, 1, or auto (all, except on a CPU, where one measured faster; default)",
     )
     distributed.add_arguments(
         f, "--starts N > 1 dealt out: start k on process k mod P; process 0 writes all"

@@ -16,6 +16,8 @@ reuse them.
 - `draw_starts(spec, count, seed)`: start 0 at the fit's initial values, the
   others drawn uniformly within the free parameters' bounds.
 - `run_starts(spec, initials, devices)`: the fits, as a `Batch` of `StartRun`s.
+- `one_start_spec(spec, choice)`: a single fit's spec under the same
+  `--devices` rule (on a CPU, every scene on one device).
 - `best_start`, `spread`: the start with the lowest final loss, and each
   parameter's minimum, median and maximum over the converged starts.
 - `deal(count, processes, process)`: which starts a process runs when several
@@ -52,6 +54,7 @@ __all__ = [
     "random_initial",
     "draw_starts",
     "on_device",
+    "one_start_spec",
     "run_starts",
     "best_start",
     "spread",
@@ -170,6 +173,22 @@ def batch_devices(choice: str = "auto") -> list:
     if choice == "1":
         return devices[:1]
     raise ValueError(f"expected auto, all or 1, got {choice!r}")
+
+
+def one_start_spec(spec: FitSpec, choice: str = "auto") -> FitSpec:
+    """The spec a fit from one start runs, given `--devices` (`choice`): where
+    `batch_devices(choice)` is one device (`"1"`, or `"auto"` on a CPU),
+    every scene renders on it; otherwise each scene keeps its
+    `render.devices`. On a CPU one device is the faster and smaller fit too:
+    a fit's wall time is mostly compiling, and a program split across
+    devices compiles slower (`spectralgrad fit configs/fit_dispersion.toml`
+    cold on 2 cores of an AMD EPYC, 2026-12-22: 46 s and 2.3 GB on one
+    device, 69 s and 3.3 GB on two; docs/performance.md)."""
+    devices = batch_devices(choice)
+    scenes = [spec.scene] + [t.scene for t in spec.targets]
+    if len(devices) == 1 and any(s is not None and s.structure.devices > 1 for s in scenes):
+        return on_device(spec, devices[0])
+    return spec
 
 
 def run_starts(
