@@ -1,16 +1,34 @@
 """Test set-up: float64 available everywhere (float32 scenes stay float32), and
-no persistent compilation cache: the command line turns one on, and tests that
-call it in-process (or in a subprocess) must not write to the user's cache or
-depend on what an earlier run left there. And which tests are `slow`."""
+a persistent compilation cache of this run's own: the tests compile the same
+programs in many processes (workers, the command line in subprocesses), which
+load what another process compiled, as the command line does for a user; the
+cache starts empty, so no test depends on what an earlier run left, and the
+user's cache is never touched. And which tests are `slow`."""
 
+import atexit
 import os
+import shutil
+import tempfile
 
-os.environ["SPECTRALGRAD_XLA_CACHE"] = "off"
+# The first process to import this (pytest's controller, before it starts the
+# workers that inherit its environment) makes the folder and removes it at exit.
+# `SPECTRALGRAD_TEST_XLA_CACHE` set beforehand names a folder to use instead
+# (kept: a later run then loads what this one compiled).
+if not os.environ.get("SPECTRALGRAD_TEST_XLA_CACHE"):
+    _cache = tempfile.mkdtemp(prefix="spectralgrad-test-xla-")
+    os.environ["SPECTRALGRAD_TEST_XLA_CACHE"] = _cache
+    atexit.register(shutil.rmtree, _cache, ignore_errors=True)
+os.environ["SPECTRALGRAD_XLA_CACHE"] = os.environ["SPECTRALGRAD_TEST_XLA_CACHE"]
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
 
+from spectralgrad.cli.xla_cache import enable_compilation_cache  # noqa: E402
+
 jax.config.update("jax_enable_x64", True)
+# In-process too: the command line called in-process turns on the same folder
+# and so changes nothing (`_no_jax_cache_leak`).
+enable_compilation_cache()
 # JAX's backends start here, with one CPU device: the command line and the
 # experiments that show a CPU as one device per core (`cli.devices`), called
 # in-process, then find them started and change nothing, whichever test runs
@@ -20,8 +38,9 @@ jax.devices()
 
 @pytest.fixture(autouse=True)
 def _no_jax_cache_leak():
-    """A test that turns the persistent cache on (the command line in-process)
-    fails, and the cache is off again for the next test."""
+    """A test that moves the persistent cache (the command line in-process
+    under another `SPECTRALGRAD_XLA_CACHE`) fails, and the cache is put back
+    for the next test."""
     before = jax.config.jax_compilation_cache_dir
     yield
     after = jax.config.jax_compilation_cache_dir

@@ -25,6 +25,9 @@ import jax.numpy as jnp
 import numpy as np
 import spectralgrad as sg
 from experiments.render_all import scene_configs
+from spectralgrad.cli.xla_cache import enable_compilation_cache
+
+enable_compilation_cache()  # the test run's own (tests/conftest.py)
 
 def pair(config, sets):
     one = sg.load_scene(config, sets + [("render.devices", 1)])
@@ -40,7 +43,7 @@ def rel(a, b):
 
 def _child(body: str) -> dict:
     code = _PRELUDE + textwrap.dedent(body)
-    env = dict(os.environ, JAX_PLATFORMS="cpu", SPECTRALGRAD_XLA_CACHE="off")
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
     done = subprocess.run(
         [sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, env=env, timeout=900
     )

@@ -132,7 +132,9 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np
 from spectralgrad.fit import starts, steps
 from spectralgrad.fit.config import load_fit_config
+from spectralgrad.cli.xla_cache import enable_compilation_cache
 
+enable_compilation_cache()  # the test run's own (tests/conftest.py)
 spec = load_fit_config(TINY)
 initials = starts.draw_starts(spec, 4, 1)
 where = {}
@@ -179,7 +181,7 @@ print(json.dumps({
 
 def test_a_batch_on_two_devices_gives_each_start_its_one_device_result():
     code = f"TINY = {str(TINY)!r}\n" + textwrap.dedent(_CHILD)
-    env = dict(os.environ, JAX_PLATFORMS="cpu", SPECTRALGRAD_XLA_CACHE="off")
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
     done = subprocess.run(
         [sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, env=env, timeout=900
     )
