@@ -164,6 +164,20 @@ def test_the_uncertainty_read_from_the_solver_state_equals_a_fresh_jacobian(monk
         assert np.all(np.asarray(fresh.uncertainty[name]) > 0)
 
 
+def test_a_step_reuses_the_state_structure_that_init_state_traced(monkeypatch):
+    """The solver state's static part (the linearised renderer inside the
+    Jacobian operator) is traced once, by `init_state`: the step's trace and
+    the uncertainty's read it instead of tracing optimistix's `init` again."""
+    # A size no other test fits, so that every program here is traced anew.
+    scene = sg.load_scene(DATA / "tiny_scene.toml", [("render.width", 13), ("render.height", 11)])
+    calls = []
+    real = steps._template
+    monkeypatch.setattr(steps, "_template", lambda *a: calls.append(1) or real(*a))
+    res = sg.fit(scene, None, _free(), max_steps=3)
+    assert res.steps >= 2
+    assert len(calls) == 1, len(calls)
+
+
 @pytest.mark.slow
 def test_image_targets_and_a_second_scene_variant():
     scene = _scene()

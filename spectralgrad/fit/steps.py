@@ -10,6 +10,7 @@ compiled once; later steps, and later fits of a scene of the same structure
 
 from __future__ import annotations
 
+import collections
 import functools
 
 import equinox as eqx
@@ -47,10 +48,45 @@ def _template(solver, fn, y, args):
     return solver.init(fn, y, args, {}, f_struct, aux_struct, _TAGS)
 
 
+# The static part of `_template` per problem (`_template_key`), the latest
+# `_STATIC_KEPT` kept (`_keep`).
+_STATIC: collections.OrderedDict = collections.OrderedDict()
+_STATIC_KEPT = 16
+
+
+def _template_key(solver, fn, y, args):
+    """What `_template`'s static part depends on: the solver, the problem's
+    static part, and the structure, shapes and dtypes of `y`'s and `args`'s
+    arrays; `None` where a static part is unhashable."""
+    dynamic, static = eqx.partition((solver, fn, y, args), eqx.is_array)
+    leaves, treedef = jax.tree_util.tree_flatten(dynamic)
+    static_leaves, static_def = jax.tree_util.tree_flatten(static)
+    key = (treedef, static_def, tuple(static_leaves), tuple(str(jax.typeof(x)) for x in leaves))
+    try:
+        hash(key)
+    except TypeError:
+        return None
+    return key
+
+
+def _keep(key, template) -> tuple:
+    """`(treedef of the array part, static part)` of `template`, kept under
+    `key` (none kept for `None`), and the array part itself."""
+    dynamic, static = eqx.partition(template, eqx.is_array)
+    entry = (jax.tree_util.tree_structure(dynamic), static)
+    if key is not None:
+        _STATIC[key] = entry
+        while len(_STATIC) > _STATIC_KEPT:
+            _STATIC.popitem(last=False)
+    return entry, dynamic
+
+
 @eqx.filter_jit
 def init_state(solver, fn, y, args):
-    """The solver's initial state, as its array leaves only."""
-    return jax.tree_util.tree_leaves(eqx.filter(_template(solver, fn, y, args), eqx.is_array))
+    """The solver's initial state, as its array leaves only (its static part
+    kept for `rebuild_state`)."""
+    _, dynamic = _keep(_template_key(solver, fn, y, args), _template(solver, fn, y, args))
+    return jax.tree_util.tree_leaves(dynamic)
 
 
 def _loss_of(state):
@@ -61,10 +97,19 @@ def _loss_of(state):
 
 
 def rebuild_state(solver, fn, y, args, leaves):
-    """The solver state from its array leaves, the static part traced anew
-    from `_template` (inside a jit, so it costs nothing at run time)."""
-    dynamic, static = eqx.partition(_template(solver, fn, y, args), eqx.is_array)
-    treedef = jax.tree_util.tree_structure(dynamic)
+    """The solver state from its array leaves and `_template`'s static part.
+
+    The static part (for least squares, the linearised residual's jaxpr
+    inside the Jacobian operator) is traced by `init_state` and kept
+    (`_keep`): tracing it again here would linearise the whole renderer once
+    more, inside the step's trace."""
+    key = _template_key(solver, fn, y, args)
+    if key is not None and key in _STATIC:
+        _STATIC.move_to_end(key)
+        entry = _STATIC[key]
+    else:
+        entry, _ = _keep(key, _template(solver, fn, y, args))
+    treedef, static = entry
     return eqx.combine(jax.tree_util.tree_unflatten(treedef, leaves), static)
 
 
