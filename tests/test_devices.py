@@ -59,28 +59,23 @@ def test_every_shipped_config_renders_the_one_device_image():
             sets = [("render.width", 96), ("render.height", 72)]
             one, two = pair(str(path), sets)
             errors[path.name] = rel(sg.render(one), sg.render(two))
-        # The room large enough for the camera's sparse loops (adaptive
-        # supersampling, pixel shadows), and at float64.
-        one, two = pair("configs/room.toml", [("render.width", 320), ("render.height", 240)])
-        assert two.structure.sparse_camera
-        errors["room 320x240"] = rel(sg.render(one), sg.render(two))
-        sets = [("render.width", 96), ("render.height", 72), ("render.precision", "float64")]
-        for config in ("configs/room.toml", "configs/prism.toml"):
-            one, two = pair(config, sets)
-            errors[config + " float64"] = rel(sg.render(one), sg.render(two))
         print(json.dumps(errors))
         """
     )
-    assert len(out) >= 10 + 3
+    # The room large enough for the camera's sparse loops is
+    # `test_rays_are_split_and_uneven_shares_are_padded`'s; float64 images
+    # are `test_gradients_equal_the_one_device_gradients`'s.
+    assert len(out) >= 10
     # float32: a split pass compiles to other loop shapes, whose vectorised
     # arithmetic rounds a few ulps otherwise (fluorescence.toml's differ by
-    # more than 1e-6 of its brightest pixel); float64: 1e-12.
+    # more than 1e-6 of its brightest pixel).
     for name, error in out.items():
-        limit = 1e-12 if "float64" in name else 2e-6
-        assert error <= limit, (name, error)
+        assert error <= 2e-6, (name, error)
 
 
 def test_gradients_equal_the_one_device_gradients():
+    """The float64 image and its gradient with respect to a material and a
+    light parameter, of the room and the prism."""
     out = _child(
         """
         errors = {}
@@ -93,11 +88,15 @@ def test_gradients_equal_the_one_device_gradients():
         }
         for name, (config, material, light) in cases.items():
             one, two = pair(config, sets)
-            grads = []
+            grads, images = [], []
             for scene in (one, two):
                 render = sg.make_renderer(scene)
-                loss = lambda p: jnp.mean(render(p) ** 2)
-                grads.append(jax.grad(loss)(scene.params))
+                # The image and the gradient of mean(image ** 2) from one
+                # linearisation: the float64 image is compared too.
+                image, pullback = jax.vjp(render, scene.params)
+                images.append(image)
+                grads.append(pullback(2 * image / image.size)[0])
+            errors[name + " image"] = rel(*images)
             for path in (material, light):
                 a, b = grads[0], grads[1]
                 for key in path:
@@ -109,9 +108,9 @@ def test_gradients_equal_the_one_device_gradients():
         print(json.dumps(errors))
         """
     )
-    assert len(out) == 4
+    assert len(out) == 6
     for name, error in out.items():
-        assert error <= 1e-10, (name, error)
+        assert error <= (1e-12 if name.endswith("image") else 1e-10), (name, error)
 
 
 def test_rays_are_split_and_uneven_shares_are_padded():
@@ -123,6 +122,7 @@ def test_rays_are_split_and_uneven_shares_are_padded():
         from spectralgrad.passes import compose
         sets = [("render.width", 330), ("render.height", 250), ("render.chunk", 4096)]
         one, two = pair("configs/room.toml", sets)
+        assert two.structure.sparse_camera  # adaptive supersampling, pixel shadows
         a, b = sg.render(one), sg.render(two)
         lit = sg.light_scene(two)
         s, d, p = two.structure, two.data, two.params
