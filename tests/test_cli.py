@@ -1,12 +1,13 @@
 """The command line end to end: outputs, --set, info, and clean failures."""
 
 import os
+import subprocess
 
 import numpy as np
 import pytest
 
 from .helpers import floor_toml
-from .subprocesses import REPO, run_cli
+from .subprocesses import REPO, cli_command, cli_env, run_cli
 
 SCENE = floor_toml()
 
@@ -140,6 +141,28 @@ def test_the_compilation_cache_directory_follows_the_environment(monkeypatch, tm
     monkeypatch.delenv("SPECTRALGRAD_XLA_CACHE")
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "c"))
     assert cache.cache_dir() == tmp_path / "c" / "spectralgrad" / "xla"
+
+
+def test_a_second_run_loads_every_program_from_the_cache(tmp_path):
+    """The command line keeps every program it compiles, not only those that
+    took over a second (JAX's default): a second `info` compiles none."""
+    env = dict(cli_env(), SPECTRALGRAD_XLA_CACHE=str(tmp_path / "xla"), JAX_LOG_COMPILES="1")
+    runs = []
+    for _ in range(2):
+        done = subprocess.run(
+            cli_command("info", "tests/data/tiny_scene.toml"),
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=600,
+        )
+        assert done.returncode == 0, done.stderr[-2000:]
+        runs.append(done.stderr)
+    compiled = [r.count("Finished XLA compilation") for r in runs]
+    hits = [r.count("Persistent compilation cache hit") for r in runs]
+    assert compiled[0] > 3 and hits[0] == 0, (compiled, hits)
+    assert hits[1] == compiled[1] == compiled[0], (compiled, hits)
 
 
 def test_outputs_get_the_mode_a_plain_open_would_give(tmp_path):

@@ -29,9 +29,9 @@ def cache_dir() -> pathlib.Path | None:
 
 
 def enable_compilation_cache(directory: str | os.PathLike | None = None) -> pathlib.Path | None:
-    """Keep compiled programs that took over a second to build in `directory`
-    (default `cache_dir()`); returns the directory, or `None` if it is off or
-    cannot be created (the cache is an optimisation, never a failure)."""
+    """Keep every compiled program in `directory` (default `cache_dir()`);
+    returns the directory, or `None` if it is off or cannot be created (the
+    cache is an optimisation, never a failure)."""
     path = pathlib.Path(directory) if directory is not None else cache_dir()
     if path is None:
         return None
@@ -40,5 +40,10 @@ def enable_compilation_cache(directory: str | os.PathLike | None = None) -> path
     except OSError:
         return None
     jax.config.update("jax_compilation_cache_dir", str(path))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    # Every program, not JAX's default of those that took over a second to
+    # build: `info` and `render` compile a dozen programs of 0.01-0.9 s each
+    # (the scene checks' camera probe, the meshes' transforms), and loading
+    # them made a second `spectralgrad info configs/prism.toml` take 3.9-4.2 s
+    # instead of 5.0-5.3 s (docs/performance.md).
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     return path
