@@ -268,7 +268,11 @@ def grad_case(args) -> None:
     jax.block_until_ready(inputs)
     rss_loaded = _peak_rss_mib()
     t0, c0 = time.perf_counter(), time.process_time()
-    compiled = grad.lower(*inputs).compile()
+    traced = grad.trace(*inputs)
+    t_trace = time.perf_counter() - t0
+    lowered = traced.lower()
+    t_lower = time.perf_counter() - t0 - t_trace
+    compiled = lowered.compile()
     t_compile, c_compile = time.perf_counter() - t0, time.process_time() - c0
     rss_compiled = _peak_rss_mib()
     rss_held = _resident_mib(trim=True)
@@ -281,8 +285,10 @@ def grad_case(args) -> None:
     row = {
         "image": f"{st.width}x{st.height}",
         "devices": len(jax.devices()),
-        "grad_compile_s": t_compile,
+        "grad_compile_s": t_compile,  # tracing, lowering and XLA's compile
         "grad_compile_cpu_s": c_compile,  # less sensitive to other load on the host
+        "grad_trace_s": t_trace,  # JAX's trace of the gradient (Python)
+        "grad_lower_s": t_lower,  # the jaxpr to StableHLO
         "grad_first_call_s": t_first,
         "grad_first_s": t_compile + t_first,  # compile and first call: a fit's first gradient
         "grad_warm_s": grad_warm,

@@ -47,6 +47,7 @@ def test_bench_render_grad_small(tmp_path, capsys):
     if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
         assert row["devices"] == cpu_devices()
     assert row["grad_first_s"] >= row["grad_compile_s"] > 0
+    assert row["grad_compile_s"] > row["grad_trace_s"] + row["grad_lower_s"] > 0
     assert row["grad_warm_s"] > 0 and row["forward_warm_s"] > 0
     assert row["peak_rss_mib"] > 100 and row["grad_temp_mib"] > 0
     assert "grad_over_forward" in capsys.readouterr().out
