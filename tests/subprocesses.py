@@ -35,14 +35,15 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def run_cli(*args, cwd=REPO, timeout=600, **kw) -> subprocess.CompletedProcess:
-    """Run `spectralgrad ARGS` to the end, its text output captured."""
+def run_cli(*args, cwd=REPO, timeout=600, env=None, **kw) -> subprocess.CompletedProcess:
+    """Run `spectralgrad ARGS` to the end, its text output captured. `env`:
+    the child's environment (default `cli_env()`)."""
     return subprocess.run(
         cli_command(*args),
         cwd=cwd,
         capture_output=True,
         text=True,
-        env=cli_env(),
+        env=cli_env() if env is None else env,
         timeout=timeout,
         **kw,
     )

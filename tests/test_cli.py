@@ -1,13 +1,12 @@
 """The command line end to end: outputs, --set, info, and clean failures."""
 
 import os
-import subprocess
 
 import numpy as np
 import pytest
 
 from .helpers import floor_toml
-from .subprocesses import REPO, cli_command, cli_env, run_cli
+from .subprocesses import REPO, cli_env, run_cli
 
 SCENE = floor_toml()
 
@@ -149,14 +148,7 @@ def test_a_second_run_loads_every_program_from_the_cache(tmp_path):
     env = dict(cli_env(), SPECTRALGRAD_XLA_CACHE=str(tmp_path / "xla"), JAX_LOG_COMPILES="1")
     runs = []
     for _ in range(2):
-        done = subprocess.run(
-            cli_command("info", "tests/data/tiny_scene.toml"),
-            cwd=REPO,
-            capture_output=True,
-            text=True,
-            env=env,
-            timeout=600,
-        )
+        done = run_cli("info", "tests/data/tiny_scene.toml", env=env)
         assert done.returncode == 0, done.stderr[-2000:]
         runs.append(done.stderr)
     compiled = [r.count("Finished XLA compilation") for r in runs]

@@ -160,7 +160,7 @@ class Problem(eqx.Module):
             # transposed as a loop, which made tracing a fit's step 20 % and
             # compiling it 30 % slower (configs/fit_dispersion.toml, one CPU
             # device: 10.8 and 19.4 s against 8.7 and 13.8 s).
-            if jax.tree_util.tree_leaves(params)[0].shape[0] == 1:
+            if target.shape[0] == 1:
                 first = jax.tree_util.tree_map(lambda a: a[0], (data, params))
                 images = one(*first)[None]
             else:
