@@ -897,14 +897,20 @@ def _visible(f: _Frame, x, y, candidates):
     d = jnp.stack(_direction(f, x, y), axis=-1)
     st, world = f.structure, f.world
     hit = raycast.pinhole_hit(f.eye, f.basis, x, y, d, world.tri, st.ray_eps, candidates)
+    return hit, _corners(f, hit, [d[:, c] for c in range(3)])
+
+
+def _corners(f: _Frame, hit, d):
+    """The four texel corners `(row, weight)` of hits `hit` of rays along `d`
+    (3 components)."""
     idx = jnp.where(hit.valid, hit.index, 0)
-    tex = _texture_index(st, f.data, world, idx, [d[:, c] for c in range(3)])
+    tex = _texture_index(f.structure, f.data, f.world, idx, d)
     row0, rs, fu, fv = texel_corners(f.layout, tex, hit.u, hit.v)
     valid = hit.valid
     fu0, fv0 = jnp.where(valid, 1 - fu, 0), 1 - fv
     corners = ((row0, fu0 * fv0), (row0 + 1, fu * fv0), (row0 + rs, fu0 * fv))
     corners += ((row0 + rs + 1, jnp.where(valid, fu, 0) * fv),)
-    return hit, corners
+    return corners
 
 
 def _texels(f: _Frame, corners, channels):
@@ -973,11 +979,8 @@ def _own_shadows(structure, params, world, table, per_tri, hit, corners, d, flag
     """Pixel shadows of a run of rays: the flagged rays' colour with their own
     visibility, and that visibility per light.
 
-    From each ray's hit point, one shadow ray per light (`raycast.occluded`
-    over the triangles that can shadow anything from that light,
-    `raycast.shadow_candidates`; offset along the geometric normal to the
-    light's side, as the lightmap pass offsets a texel's: see
-    `lightmap.light_factors`; no triangle is glass in a pinhole pass). The texels' colour holds each
+    From each ray's hit point, one shadow ray per light (`_own_blocked`; no
+    triangle is glass in a pinhole pass). The texels' colour holds each
     light's `D_l * unshadowed_l * visibility_l`, interpolated; a flagged ray
     swaps that term for `D_l * interp(unshadowed_l) * own visibility_l`, so
     that the smooth part of the light (the cosine and falloff) stays the
@@ -986,25 +989,11 @@ def _own_shadows(structure, params, world, table, per_tri, hit, corners, d, flag
 
     **Returns:** `(rgb, visibility)`: C (output channels) and L arrays like `x`'s.
     """
-    n_lights, eps = structure.light_count, structure.ray_eps
+    n_lights = structure.light_count
     nc = len(rgb)  # output channels
     idx = jnp.where(hit.valid, hit.index, 0)
-    eye = params["camera"]["position"]
-    point = jnp.stack([eye[c] + hit.t * d[c] for c in range(3)], axis=-1)
-    dirs, dist, _ = light_directions(structure, params, point)
-    gn = world.normal[idx]
-    side = jnp.sign(jnp.einsum("rc,rlc->rl", gn, dirs))
     vis, lit = [], []
-    for li in range(n_lights):
-        blocked = raycast.occluded(
-            point + gn * (side[:, li, None] * eps),
-            dirs[:, li],
-            dist[:, li] - 2 * eps,
-            world.tri,
-            eps,
-            skip=idx,
-            candidates=per_tri["occluders"][li],
-        )
+    for li, blocked in enumerate(_own_blocked(structure, params, world, per_tri, hit, d)):
         own = jnp.where(blocked, 0.0, 1.0).astype(rgb[0].dtype)
         free, shown = nc + n_lights + li, nc + li
         taps = [(w, table[free][i], table[shown][i]) for i, w in corners]
@@ -1015,6 +1004,34 @@ def _own_shadows(structure, params, world, table, per_tri, hit, corners, d, flag
     colour = [c[idx] for c in per_tri["diffuse"]]
     new = [rgb[c] + sum(colour[nc * li + c] * lit[li] for li in range(n_lights)) for c in range(nc)]
     return [jnp.where(flag, new[c], rgb[c]) for c in range(nc)], vis
+
+
+def _own_blocked(structure, params, world, per_tri, hit, d):
+    """Per light, (R,) bool: whether the shadow ray from each hit point of rays
+    along `d` (3 components) from the eye is blocked.
+
+    One shadow ray per light (`raycast.occluded` over the triangles that can
+    shadow anything from that light, `raycast.shadow_candidates`), offset
+    along the geometric normal to the light's side, as the lightmap pass
+    offsets a texel's (`lightmap.light_factors`)."""
+    eps = structure.ray_eps
+    idx = jnp.where(hit.valid, hit.index, 0)
+    eye = params["camera"]["position"]
+    point = jnp.stack([eye[c] + hit.t * d[c] for c in range(3)], axis=-1)
+    dirs, dist, _ = light_directions(structure, params, point)
+    gn = world.normal[idx]
+    side = jnp.sign(jnp.einsum("rc,rlc->rl", gn, dirs))
+    origin = point[:, None] + gn[:, None] * (side[..., None] * eps)  # (R, L, 3)
+    blocked = raycast.occluded_lights(
+        jnp.swapaxes(origin, 0, 1),
+        jnp.swapaxes(dirs, 0, 1),
+        (dist - 2 * eps).T,
+        world.tri,
+        eps,
+        skip=idx,
+        candidates=per_tri["occluders"],
+    )
+    return list(blocked)
 
 
 def _shading_normal(per_tri, idx, u, v):

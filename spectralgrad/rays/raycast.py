@@ -32,6 +32,7 @@ __all__ = [
     "nearest_hit",
     "pinhole_hit",
     "occluded",
+    "occluded_lights",
     "shadow_candidates",
     "chunked_map",
 ]
@@ -524,6 +525,41 @@ def occluded(
         tmax=tmax,
         per_ray=(skip, tmax),
     )
+
+
+def occluded_lights(origin, direction, tmax, tri, tmin, skip=None, candidates=None) -> jax.Array:
+    """`occluded` for one shadow ray per light from each of R points: (L, R) bool.
+
+    `origin`, `direction`: (L, R, 3); `tmax`: (L, R); `skip`: optional (R,);
+    `candidates`: optional per light `(order (T,), count)`. With candidates for
+    every light, the lights go one after the other in a loop (`lax.map`), each
+    over its own candidates: one triangle loop in the compiled program instead
+    of one per light, for the same tests.
+    """
+    n_lights = origin.shape[0]
+    if candidates is None or n_lights == 1 or any(c is None for c in candidates):
+        return jnp.stack(
+            [
+                occluded(
+                    origin[li],
+                    direction[li],
+                    tmax[li],
+                    tri,
+                    tmin,
+                    skip=skip,
+                    candidates=None if candidates is None else candidates[li],
+                )
+                for li in range(n_lights)
+            ]
+        )
+    order = jnp.stack([c[0] for c in candidates])
+    count = jnp.stack([jnp.asarray(c[1]) for c in candidates])
+
+    def one(args):
+        o, d, t, order, count = args
+        return occluded(o, d, t, tri, tmin, skip=skip, candidates=(order, count))
+
+    return jax.lax.map(one, (origin, direction, tmax, order, count))
 
 
 def shadow_candidates(tri, receivers, receiver_normals, lights, eps: float, solids=None):
