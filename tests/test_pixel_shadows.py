@@ -49,7 +49,10 @@ def _images(sparse: bool):
     (`off`) and with no shadows (`free`)."""
     out = {}
     if sparse:  # the sparse loops, as for images of SPARSE_CAMERA_FROM pixels
-        runs = (("on", {"render.supersampling": 2}),)
+        runs = (
+            ("on", {"render.supersampling": 2}),
+            ("off", {"render.supersampling": 2, "render.pixel_shadows": False}),
+        )
     else:
         runs = (
             ("on", {}),
@@ -143,6 +146,32 @@ def test_each_pixel_is_lit_as_a_slab_test_from_its_own_hit_point(sparse):
         # along the edges, staircased at the texel pitch.
         wrong = np.abs(_state(images["off"])[check] - expected[check]) > 0.05
         assert wrong.sum() > 200, wrong.sum()
+
+
+def test_the_adaptive_pass_supersamples_only_the_pixels_a_shadow_edge_may_cross():
+    """With adaptive supersampling, a shadow-edge pixel that no shadow edge
+    crosses (its centre's lit state is its 8 neighbours') keeps the one-ray
+    colour of the pass without the rule, bit for bit, when its texels agree
+    with its own shadow ray; one that an edge crosses is supersampled."""
+    images = _images(True)
+    scene = sparse_camera(sg.load_scene(_config(**{"render.supersampling": 2})))
+    flagged = compose.shadow_edge_pixels(scene)
+    same = np.all(images["on"] == images["off"], axis=-1)
+    floor, hidden, graze = _floor_pixels()
+    shadowed, ambiguous = _shadowed(floor, margin=1e-6)
+    clear = ~(hidden | graze | ambiguous)
+    crossed = np.zeros_like(shadowed)
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            crossed |= np.roll(shadowed, (dy, dx), axis=(0, 1)) != shadowed
+    inside = np.zeros_like(clear)
+    inside[1:-1, 1:-1] = True  # np.roll wraps at the border
+    crossed &= clear & inside
+    assert crossed.sum() > 40 and flagged.sum() > 2 * crossed.sum()
+    # Most shadow-edge pixels are left alone (63 %; 26 % when every one is
+    # supersampled); every crossed one is supersampled.
+    assert np.sum(flagged & same) > 0.45 * flagged.sum(), (np.sum(flagged & same), flagged.sum())
+    assert not np.any(crossed & same)
 
 
 def test_image_is_bit_identical_away_from_shadow_edges():

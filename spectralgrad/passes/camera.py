@@ -451,6 +451,11 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded, tiling: Tili
     if adaptive or (sparse and structure.pixel_shadows):
         order = _ZOrder(tiles)
         if adaptive:
+            if structure.pixel_shadows:
+                # Without a derivative: under `jax.grad` nothing of it is traced twice.
+                fixed = jax.lax.stop_gradient((params, world, lightmap, folded))
+                f = _frame(structure, data, *fixed)
+                flag = _shadow_crossings(f, tiles, hit, flag, tiling.sparse_block_rays)
             flagged = _refined_pixels(structure, data, params, world, tiles, order, hit, flag)
             positions, rays = _sub_pixel_positions(tiles, order, ss, dtype), ss * ss
         else:
@@ -513,11 +518,11 @@ def _refined_pixels(structure, data, params, world, tiles: Tiles, order: _ZOrder
 
     `edge_pixels` in tile order, written by one scatter, so that the prefix sum
     of `_compact` reads it instead of recomputing it in its levels. With
-    `structure.pixel_shadows`, shadow-edge pixels (`flag`) too, each sub-pixel
-    ray with its own shadow rays: the edge is antialiased like a silhouette, in
-    the same loop. (A loop of their own at one ray each measured about 5 ms of
-    CPU less on the room, 61 against 66 ms, with 1-pixel steps along the
-    edges.)
+    `structure.pixel_shadows`, the shadow-edge pixels that a shadow edge may
+    cross (`flag`, from `_shadow_crossings`) too, each sub-pixel ray with its
+    own shadow rays: the edge is antialiased like a silhouette, in the same
+    loop. (A loop of their own at one ray each measured about 5 ms of CPU
+    less on the room, 61 against 66 ms, with 1-pixel steps along the edges.)
     """
     index = tiles.to_grid(hit.index)  # (H, W), -1 for none
     surface = jnp.where(index >= 0, data["surface"][jnp.maximum(index, 0)], -1)
@@ -528,6 +533,85 @@ def _refined_pixels(structure, data, params, world, tiles: Tiles, order: _ZOrder
     if structure.pixel_shadows:
         edge = edge | order.pack(flag)
     return edge
+
+
+def _shadow_crossings(f: _Frame, tiles: Tiles, hit, flag, block_rays: int):
+    """(n,) bool in tile order: the shadow-edge pixels (`flag`, of the first
+    loop's one ray per pixel) that the adaptive pass supersamples.
+
+    Each flagged pixel's centre ray traces one shadow ray per light from its
+    hit point (`_own_blocked`, the first loop's `hit`). A pixel is kept where
+    its bilinear cell's four taps do not all see what its own shadow rays see
+    (the first loop's texel colour is then not its own), or where its own
+    visibility differs from one of its 8 neighbours' that was traced too (a
+    shadow edge crosses it or the pixel next to it: a straight edge that
+    crosses a pixel always parts its centre from one of the 8 neighbours'
+    centres, whose hull holds the pixel). The other flagged pixels' colour
+    from the first loop is their own visibility's, to rounding. On the room
+    at 640 x 480 this keeps 8,874 of the 23,725 flagged pixels.
+
+    The rays go in blocks of `block_rays`, each under a `lax.cond` that skips
+    it once the flagged rays are used up; with `structure.devices`, each
+    device runs every `devices`-th block (`devices.split_map`). Nothing here
+    has a derivative: which pixels are kept depends on geometry, the camera
+    and light positions only.
+    """
+    st = f.structure
+    n, devices, dtype = flag.shape[0], st.devices, f.world.tri.dtype
+    per = max(1, min(block_rays, n))
+    blocks = -(-n // per)
+    blocks = -(-blocks // devices) * devices
+    count = jnp.sum(flag)
+    where = _compact(flag, blocks * per).reshape(blocks, per)
+    block = jnp.arange(blocks, dtype=jnp.int32)
+    if devices > 1:  # as `shade_sparse` deals them out
+        turn = np.arange(blocks).reshape(-1, devices).T.reshape(-1)
+        block, where = block[turn], where[turn]
+    hit = jax.lax.stop_gradient(hit)
+    nc, n_lights = f.nc, st.light_count
+
+    def one(args):
+        b, p = args
+
+        def run(p):
+            r = jnp.minimum(p, n - 1)
+            h = jax.tree_util.tree_map(lambda a: a[r], hit)
+            col, row = tiles.col_row(r)
+            cam = f.params["camera"]
+            x, y = to_plane(
+                col.astype(dtype) + 0.5, row.astype(dtype) + 0.5, st.width, st.height, cam
+            )
+            d = _direction(f, x, y)
+            blocked = _own_blocked(st, f.params, f.world, f.per_tri, h, d)
+            corners = _corners(f, h, d)
+            differs = jnp.zeros(p.shape, bool)
+            for li, bl in enumerate(blocked):
+                own = jnp.where(bl, 0.0, 1.0).astype(dtype)
+                for i, _ in corners:
+                    differs = differs | (f.table[nc + li][i] != own)
+            return jnp.stack(blocked, -1), differs
+
+        def skip(p):
+            return jnp.zeros(p.shape + (n_lights,), bool), jnp.zeros(p.shape, bool)
+
+        return jax.lax.cond(b * per < count, run, skip, p)
+
+    blocked, differs = split_map(lambda a: jax.lax.map(one, a), (block, where), devices)
+    at = where.reshape(-1)
+    blocked = jnp.zeros((n, n_lights), bool).at[at].set(blocked.reshape(-1, n_lights), mode="drop")
+    differs = jnp.zeros((n,), bool).at[at].set(differs.reshape(-1), mode="drop")
+    mine, traced = tiles.to_grid(blocked), tiles.to_grid(flag)  # (H, W, L), (H, W)
+    h, w = traced.shape
+    padded = jnp.pad(mine, ((1, 1), (1, 1), (0, 0)))
+    padded_traced = jnp.pad(traced, 1)
+    steps = jnp.zeros((h, w), bool)
+    for dy in (0, 1, 2):
+        for dx in (0, 1, 2):
+            if (dy, dx) != (1, 1):
+                other = padded[dy : dy + h, dx : dx + w]
+                there = padded_traced[dy : dy + h, dx : dx + w]
+                steps = steps | (there & jnp.any(other != mine, axis=-1))
+    return flag & (differs | tiles.from_grid(steps, False))
 
 
 def _sub_pixel_positions(tiles: Tiles, order: _ZOrder, ss: int, dtype):
