@@ -452,7 +452,8 @@ def _pinhole_pass(structure, data, params, world, lightmap, folded, tiling: Tili
         order = _ZOrder(tiles)
         if adaptive:
             if structure.pixel_shadows:
-                # Without a derivative: under `jax.grad` nothing of it is traced twice.
+                # No derivative: with its inputs under `stop_gradient`, `jax.grad`
+                # traces the loop once, as a plain forward computation.
                 fixed = jax.lax.stop_gradient((params, world, lightmap, folded))
                 f = _frame(structure, data, *fixed)
                 flag = _shadow_crossings(f, tiles, hit, flag, tiling.sparse_block_rays)
