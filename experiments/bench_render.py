@@ -177,10 +177,49 @@ def breakdown(st, data, params, lightmap, timed) -> dict:
     no_spec = jax.jit(lambda d, p, lm: renderer.camera_only(plain, d, p, lm))
     jax.block_until_ready(nearest(data, params))
     jax.block_until_ready(no_spec(data, params, lightmap))
-    return {
+    rows = {
         "warm_primary_nearest_hit_s": timed(lambda: nearest(data, params)),
         "warm_camera_without_specular_s": timed(lambda: no_spec(data, params, lightmap)),
     }
+    if st.adaptive_supersampling and st.pixel_shadows:
+        rows.update(pixel_counts(st, data, params, lightmap))
+    return rows
+
+
+def pixel_counts(st, data, params, lightmap) -> dict:
+    """What the adaptive pinhole pass supersamples (`camera._pinhole_pass`):
+    the shadow-edge pixels, those of them supersampled
+    (`camera._shadow_crossings`), the geometric-edge pixels, and every pixel
+    of its second loop."""
+    import jax.numpy as jnp
+
+    from spectralgrad.passes import camera
+    from spectralgrad.passes import compose as renderer
+    from spectralgrad.passes.tiles import DEFAULT_TILING as tiling
+
+    @jax.jit
+    def counts(data, params, lightmap):
+        world, folded = renderer.prepare(st, data, params)
+        tiles, _, (hit, flag) = camera._first_loop(
+            st, data, params, world, lightmap, folded, tiling, 1, False
+        )
+        f = camera._frame(st, data, params, world, lightmap, folded)
+        kept = camera._shadow_crossings(f, tiles, hit, flag, tiling.sparse_block_rays)
+        order = camera._ZOrder(tiles)
+
+        def second_loop(shadows):  # slot order -> (H, W)
+            slots = camera._refined_pixels(st, data, params, world, tiles, order, hit, shadows)
+            return tiles.to_grid(slots.reshape(-1, tiles.per)[order.z_of].reshape(-1))
+
+        geometric = second_loop(jnp.zeros_like(flag))
+        return {
+            "shadow_edge_pixels": tiles.to_grid(flag).sum(),
+            "supersampled_shadow_edge_pixels": tiles.to_grid(kept).sum(),
+            "geometric_edge_pixels": geometric.sum(),
+            "second_loop_pixels": second_loop(kept).sum(),
+        }
+
+    return {k: int(v) for k, v in counts(data, params, lightmap).items()}
 
 
 GRAD_CASES = ("lightmap", "camera", "full")

@@ -174,6 +174,18 @@ def test_the_adaptive_pass_supersamples_only_the_pixels_a_shadow_edge_may_cross(
     assert not np.any(crossed & same)
 
 
+def test_bench_render_counts_the_pixels_the_adaptive_pass_supersamples():
+    from experiments import bench_render
+
+    scene = sparse_camera(sg.load_scene(_config(**{"render.supersampling": 2})))
+    lit = sg.light_scene(scene)
+    counts = bench_render.pixel_counts(scene.structure, scene.data, scene.params, lit)
+    assert counts["shadow_edge_pixels"] == compose.shadow_edge_pixels(scene).sum()
+    assert 0 < counts["supersampled_shadow_edge_pixels"] < counts["shadow_edge_pixels"]
+    geometric, shadow = counts["geometric_edge_pixels"], counts["supersampled_shadow_edge_pixels"]
+    assert geometric < counts["second_loop_pixels"] <= geometric + shadow
+
+
 def test_image_is_bit_identical_away_from_shadow_edges():
     images = _images(False)
     floor, hidden, graze = _floor_pixels()

@@ -549,7 +549,8 @@ def _shadow_crossings(f: _Frame, tiles: Tiles, hit, flag, block_rays: int):
     crosses a pixel always parts its centre from one of the 8 neighbours'
     centres, whose hull holds the pixel). The other flagged pixels' colour
     from the first loop is their own visibility's, to rounding. On the room
-    at 640 x 480 this keeps 8,874 of the 23,725 flagged pixels.
+    at 640 x 480 this keeps 8,874 of the 23,725 flagged pixels
+    (`experiments/bench_render.py --breakdown` counts them).
 
     The rays go in blocks of `block_rays`, each under a `lax.cond` that skips
     it once the flagged rays are used up; with `structure.devices`, each
