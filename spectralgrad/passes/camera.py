@@ -32,7 +32,7 @@ from spectralgrad.optics import dielectric
 from spectralgrad.optics.lights import light_directions, light_directions_split
 from spectralgrad.passes.devices import chunk_for, split_map
 from spectralgrad.passes.film import Film
-from spectralgrad.passes.lightmap import Lightmap
+from spectralgrad.passes.lightmap import Lightmap, shadow_ray_starts
 from spectralgrad.passes.tiles import DEFAULT_TILING, Tiles, Tiling, z_order
 from spectralgrad.rays import raycast
 
@@ -561,14 +561,7 @@ def _shadow_crossings(f: _Frame, tiles: Tiles, hit, flag, block_rays: int):
     st = f.structure
     n, devices, dtype = flag.shape[0], st.devices, f.world.tri.dtype
     per = max(1, min(block_rays, n))
-    blocks = -(-n // per)
-    blocks = -(-blocks // devices) * devices
-    count = jnp.sum(flag)
-    where = _compact(flag, blocks * per).reshape(blocks, per)
-    block = jnp.arange(blocks, dtype=jnp.int32)
-    if devices > 1:  # as `shade_sparse` deals them out
-        turn = np.arange(blocks).reshape(-1, devices).T.reshape(-1)
-        block, where = block[turn], where[turn]
+    count, block, where = _packed_blocks(flag, per, devices)
     hit = jax.lax.stop_gradient(hit)
     nc, n_lights = f.nc, st.light_count
 
@@ -644,6 +637,25 @@ def _compact(flag, size: int):
     return out.at[slot].set(jnp.arange(n, dtype=jnp.int32), mode="drop")
 
 
+def _packed_blocks(flag, per: int, devices: int):
+    """The True entries of `flag` (n,) packed to the front (`_compact`) in
+    blocks of `per`, as many blocks as `n` entries need, rounded up to a
+    multiple of `devices`: `(count, block (B,), where (B, per))`, with `n` for
+    padding. With `devices`, device d runs blocks d, d + devices, ...
+    (`devices.split_map` gives each device a contiguous share of the rows):
+    the flagged entries are packed to the front, so contiguous shares would
+    leave all the work to the first device."""
+    n = flag.shape[0]
+    blocks = -(-n // per)
+    blocks = -(-blocks // devices) * devices
+    where = _compact(flag, blocks * per).reshape(blocks, per)
+    block = jnp.arange(blocks, dtype=jnp.int32)
+    if devices > 1:
+        turn = np.arange(blocks).reshape(-1, devices).T.reshape(-1)
+        block, where = block[turn], where[turn]
+    return jnp.sum(flag), block, where
+
+
 def shade_sparse(
     shade_block,
     flag,
@@ -673,17 +685,8 @@ def shade_sparse(
     """
     n = flag.shape[0]
     per = max(1, min(block_rays // rays, n))
-    blocks = -(-n // per)
-    blocks = -(-blocks // devices) * devices
-    count = jnp.sum(flag)
-    where = _compact(flag, blocks * per).reshape(blocks, per)
-    block = jnp.arange(blocks, dtype=jnp.int32)
-    if devices > 1:
-        # Device d runs blocks d, d + devices, ...: the flagged entries are
-        # packed to the front, so contiguous shares would leave all the work
-        # to the first device.
-        turn = np.arange(blocks).reshape(-1, devices).T.reshape(-1)
-        block, where = block[turn], where[turn]
+    count, block, where = _packed_blocks(flag, per, devices)
+    blocks = block.shape[0]
 
     def one(args):
         b, p = args
@@ -1097,21 +1100,18 @@ def _own_blocked(structure, params, world, per_tri, hit, d):
     along `d` (3 components) from the eye is blocked.
 
     One shadow ray per light (`raycast.occluded` over the triangles that can
-    shadow anything from that light, `raycast.shadow_candidates`), offset
-    along the geometric normal to the light's side, as the lightmap pass
-    offsets a texel's (`lightmap.light_factors`)."""
+    shadow anything from that light, `raycast.shadow_candidates`), started as
+    the lightmap pass starts a texel's (`lightmap.shadow_ray_starts`)."""
     eps = structure.ray_eps
     idx = jnp.where(hit.valid, hit.index, 0)
     eye = params["camera"]["position"]
     point = jnp.stack([eye[c] + hit.t * d[c] for c in range(3)], axis=-1)
     dirs, dist, _ = light_directions(structure, params, point)
-    gn = world.normal[idx]
-    side = jnp.sign(jnp.einsum("rc,rlc->rl", gn, dirs))
-    origin = point[:, None] + gn[:, None] * (side[..., None] * eps)  # (R, L, 3)
+    origin, tmax = shadow_ray_starts(world, idx, point, dirs, dist, eps)
     blocked = raycast.occluded_lights(
         jnp.swapaxes(origin, 0, 1),
         jnp.swapaxes(dirs, 0, 1),
-        (dist - 2 * eps).T,
+        tmax.T,
         world.tri,
         eps,
         skip=idx,

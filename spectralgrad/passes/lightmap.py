@@ -119,16 +119,13 @@ def light_factors(
     if structure.shadows:
         eps = structure.ray_eps
         occluders = shadow_occluders(structure, world, tri_material)
-        # Offset along the geometric normal, to the side the light is on.
-        gn = world.normal[tri_index]
-        side = jnp.sign(jnp.einsum("rc,rlc->rl", gn, dirs))
+        origin, tmax = shadow_ray_starts(world, tri_index, points, dirs, dist, eps)
         vis = []
         for l in range(structure.light_count):
-            origin = points + gn * (side[:, l, None] * eps)
             blocked = raycast.occluded(
-                origin,
+                origin[:, l],
                 dirs[:, l],
-                dist[:, l] - 2 * eps,
+                tmax[:, l],
                 occluders,
                 eps,
                 skip=tri_index,
@@ -142,6 +139,17 @@ def light_factors(
     else:
         visibility = jnp.ones_like(cos)
     return cos * fall * visibility, visibility
+
+
+def shadow_ray_starts(world: World, tri_index, points, dirs, dist, eps: float):
+    """Where the shadow rays from `points` (R, 3) on triangles `tri_index`
+    (R,) start and how far they run, towards lights at `dirs` (R, L, 3) and
+    `dist` (R, L): `(origin (R, L, 3), tmax (R, L))`. Each starts `eps` off
+    the point along its triangle's geometric normal, to the side the light is
+    on, and stops `eps` short of the light's far side of that offset."""
+    gn = world.normal[tri_index]
+    side = jnp.sign(jnp.einsum("rc,rlc->rl", gn, dirs))
+    return points[:, None] + gn[:, None] * (side[..., None] * eps), dist - 2 * eps
 
 
 def shadow_occluders(structure, world: World, tri_material):
