@@ -142,6 +142,12 @@ def test_the_saved_config_reproduces_the_last_frame(live, tmp_path):
     from spectralgrad.cli import main as cli
 
     viewer, tab, page = live
+    # The config's view: xdist may have run another of this module's tests
+    # on this worker first, and a drag there orbits the camera out of the
+    # room (its walls then fill the frame from behind: a `BackFaceWarning`).
+    t0 = time.perf_counter()
+    page.get_by_text("Reset to the config", exact=True).click()
+    _still(tab, t0)
     n = len(tab.saved)
     page.get_by_text("Save image and config", exact=True).click()
     _wait(lambda: len(tab.saved) >= n + 2, what="the saved files")
