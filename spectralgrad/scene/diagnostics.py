@@ -14,8 +14,8 @@ line prints each as one line on stderr, and `spectralgrad info` lists them):
   `render.glass_bounces` dielectric surfaces, which the camera pass draws
   black; the message gives the budget this view needs.
 - `BackFaceWarning` (`check_scene`): a one-sided surface the camera sees from
-  behind (it is unlit from there, so black); `objects.NAME.two_sided = true`
-  lights and shows both sides.
+  behind (no light reaches it from there but the ambient term, so it shows
+  flat); `objects.NAME.two_sided = true` lights and shows both sides.
 
 `check_scene` traces one ray per pixel of a probe image of at most
 `PROBE_WIDTH` pixels across (nearest hits and refraction at the grid's central
@@ -196,7 +196,7 @@ def _camera_warnings(scene) -> list[tuple[type, str]]:
                 (
                     BackFaceWarning,
                     f"objects.{name}: the camera sees {100 * c / total:.3g} % of the image on its "
-                    "unlit back side (black); set objects."
+                    "unlit back side (ambient light only); set objects."
                     f"{name}.two_sided = true or turn it",
                 )
             )
