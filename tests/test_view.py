@@ -183,6 +183,57 @@ def test_the_worker_drops_stale_requests_while_it_renders():
 
 # ----------------------------------------------------------------- server
 
+
+def test_the_eye_stays_inside_the_room_and_keeps_looking_at_its_target():
+    """`keep_inside` against a box test written out here: an eye orbited
+    through a wall of a turned, unevenly scaled room comes back inside, a
+    margin short of the wall it crossed and on the line it moved along there;
+    it still looks at the look-at point; an eye inside is left as it is."""
+    from scipy.spatial.transform import Rotation
+
+    angles = np.array([10.0, 35.0, -20.0])
+    r = Rotation.from_euler("xyz", angles, degrees=True).as_matrix()  # Rz @ Ry @ Rx
+    position, scale = np.array([5.0, 4.0, 3.0]), np.array([10.0, 6.0, 8.0])
+    box = vcam.Box(position, scale, r)
+    up = (0.0, 1.0, 0.0)
+    look_at = position + r @ (scale * np.array([0.1, -0.1, 0.2]))
+    inside_eye = position + r @ (scale * np.array([0.3, 0.2, -0.4]))
+    wxyz, _ = vcam.browser_camera(inside_eye, look_at, up)
+    cam = vcam.BrowserCamera(tuple(inside_eye), tuple(wxyz), tuple(look_at), 0.8, 1.5)
+    assert vcam.keep_inside(cam, [box], up) is cam
+    # Out through the +x side (local 0.5) by 0.3 of the side, and below the floor.
+    outside = position + r @ (scale * np.array([0.8, -0.6, 0.1]))
+    wxyz, _ = vcam.browser_camera(outside, look_at, up)
+    kept = vcam.keep_inside(cam._replace(position=tuple(outside), wxyz=tuple(wxyz)), [box], up)
+    local = r.T @ (np.asarray(kept.position) - position) / scale
+    m = vcam.WALL_MARGIN
+    np.testing.assert_allclose(local, [0.5 - m, -0.5 + m, 0.1], atol=1e-12)
+    forward = vcam.rotation_matrix(kept.wxyz)[:, 2]
+    to_target = look_at - np.asarray(kept.position)
+    np.testing.assert_allclose(forward, to_target / np.linalg.norm(to_target), atol=1e-9)
+    assert kept.look_at == cam.look_at and kept.fov == cam.fov
+    # No room to stay in: nothing changes.
+    assert vcam.keep_inside(cam._replace(position=tuple(outside)), [], up).position == tuple(
+        outside
+    )
+
+
+def test_the_viewer_keeps_the_eye_in_the_room_the_config_camera_is_in():
+    from scipy.spatial.transform import Rotation
+
+    from spectralgrad.viewer.server import room_boxes
+
+    turned = SMALL + [("objects.room.rotation", [4.0, -3.0, 6.0])]
+    (box,) = room_boxes(sg.load_scene("configs/prism.toml", turned))
+    np.testing.assert_allclose(box.position, [5.0, 5.0, 5.0])
+    np.testing.assert_allclose(box.scale, [10.0, 10.0, 10.0])
+    want = Rotation.from_euler("xyz", [4.0, -3.0, 6.0], degrees=True).as_matrix()
+    np.testing.assert_allclose(box.rotation, want, atol=1e-6)
+    # A camera outside the room (a cut-away view) is never pulled inside it.
+    outside = sg.load_scene("configs/prism.toml", SMALL + [("camera.position", [5.0, 5.0, 14.0])])
+    assert room_boxes(outside) == []
+
+
 SMALL = [("render.width", 64), ("render.height", 48)]
 
 

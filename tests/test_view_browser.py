@@ -12,6 +12,7 @@ import pytest
 
 import spectralgrad as sg
 from spectralgrad.viewer import browser
+from spectralgrad.viewer.camera import WALL_MARGIN
 
 pytest.importorskip("playwright", reason="pip install playwright (requirements.lock)")
 if browser.chromium_path() is None:
@@ -101,6 +102,11 @@ def test_first_frame_then_a_drag_renders_a_new_camera(live):
     assert np.linalg.norm(np.subtract(last.camera.position, before_cam.position)) > 0.1
     assert sum(1 for _, kind, _ in tab.sent if kind == "moving") > moving_before
     _page_shows(page, last.image)
+    # This drag orbits the eye through the room's wall (x = -0.47 without
+    # `camera.keep_inside`); the frame and the browser's camera stay inside.
+    (room,) = viewer.rooms
+    assert room.contains(last.camera.position, 0.99 * WALL_MARGIN)
+    assert room.contains(tab.client.camera.position, 0.99 * WALL_MARGIN)
 
 
 def test_keyboard_on_the_index_coefficient_moves_the_rainbow(live):

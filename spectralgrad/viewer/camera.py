@@ -32,6 +32,8 @@ __all__ = [
     "browser_camera",
     "browser_pixels",
     "frame_sizes",
+    "Box",
+    "keep_inside",
 ]
 
 
@@ -187,3 +189,50 @@ def browser_pixels(cam: BrowserCamera, points, width: int, height: int) -> np.nd
     u = rel[:, 0] / (rel[:, 2] * half * cam.aspect)
     v = rel[:, 1] / (rel[:, 2] * half)
     return np.stack([(u + 1) * width / 2, (v + 1) * height / 2], axis=-1)
+
+
+class Box(NamedTuple):
+    """A room's placement: the unit box `[-0.5, 0.5]³` scaled by `scale` (3,),
+    turned by `rotation` (3, 3) and moved to `position` (3,), as
+    `geometry.transforms.transform` places it."""
+
+    position: np.ndarray
+    scale: np.ndarray
+    rotation: np.ndarray
+
+    def local(self, point) -> np.ndarray:
+        """`point` in the unit box's coordinates."""
+        return self.rotation.T @ (np.asarray(point, np.float64) - self.position) / self.scale
+
+    def world(self, local) -> np.ndarray:
+        return self.rotation @ (self.scale * np.asarray(local, np.float64)) + self.position
+
+    def contains(self, point, margin: float = 0.0) -> bool:
+        return bool(np.all(np.abs(self.local(point)) <= 0.5 - margin))
+
+
+# How close to a wall the eye may come, as a fraction of the room's side: a
+# camera ray that starts on a wall would meet it at t = 0.
+WALL_MARGIN = 0.02
+
+
+def keep_inside(cam: BrowserCamera, boxes, up, margin: float = WALL_MARGIN) -> BrowserCamera:
+    """`cam` with its eye moved back inside each of `boxes` (rooms the eye must
+    stay in) where it left one, still looking at its look-at point.
+
+    Orbiting about a look-at point 8 units away takes the eye through the wall
+    of a 10-unit room, where the camera sees only the walls' back sides; the
+    eye stops `margin` of the side short of the wall instead, as if it slid
+    along it. **Returns** `cam` itself where the eye is inside every box.
+    """
+    eye, moved = np.asarray(cam.position, np.float64), False
+    for box in boxes:
+        if not box.contains(eye, margin):
+            eye, moved = box.world(np.clip(box.local(eye), -0.5 + margin, 0.5 - margin)), True
+    if not moved:
+        return cam
+    f = np.asarray(cam.look_at, np.float64) - eye
+    wxyz = cam.wxyz  # kept where the view would be along `up` (no roll to solve)
+    if np.linalg.norm(np.cross(f, np.asarray(up, np.float64))) > 1e-9 * max(np.linalg.norm(f), 1):
+        wxyz = tuple(float(x) for x in browser_camera(eye, cam.look_at, up)[0])
+    return cam._replace(position=tuple(float(x) for x in eye), wxyz=wxyz)

@@ -59,6 +59,27 @@ def _camera_snapshot(cam) -> vcam.BrowserCamera:
     )
 
 
+def room_boxes(scene: Scene) -> list[vcam.Box]:
+    """The `room` objects whose inside the config's camera is in: the viewer
+    keeps the eye inside them (`camera.keep_inside`)."""
+    from spectralgrad.geometry.transforms import rotation_matrix
+
+    eye = np.asarray(scene.params["camera"]["position"], np.float64)
+    boxes = []
+    for name, obj in scene.config["objects"].items():
+        if obj["type"] != "room":
+            continue
+        p = {k: np.asarray(v, np.float64) for k, v in scene.params["objects"][name].items()}
+        box = vcam.Box(
+            p["position"],
+            np.broadcast_to(p["scale"], (3,)).astype(np.float64),
+            np.asarray(rotation_matrix(p["rotation"]), np.float64),
+        )
+        if box.contains(eye):
+            boxes.append(box)
+    return boxes
+
+
 def initial_camera(scene: Scene, aspect: float) -> vcam.BrowserCamera:
     """The browser camera of the config's camera (vertical fov kept)."""
     c = {k: np.asarray(v, np.float64) for k, v in scene.params["camera"].items()}
@@ -118,7 +139,12 @@ class Tab:
         self.slot.post(params=dict(self.overrides))
 
     def set_camera(self, cam: vcam.BrowserCamera, still: bool = False) -> None:
-        self.slot.post(camera=cam, still=still)
+        kept = vcam.keep_inside(cam, self.viewer.rooms, self.viewer.up)
+        if kept is not cam and self.client is not None:
+            # The browser's camera goes where the frame is rendered from, so
+            # that its next move starts there.
+            self.client.camera.position = kept.position
+        self.slot.post(camera=kept, still=still)
 
     # ---- the worker's thread
     def params_of(self, overrides: dict) -> dict:
@@ -258,6 +284,7 @@ class Viewer:
         self.curves = _curves(scene, scene.params)
         self.first_camera = initial_camera(scene, s.width / s.height)
         self.up = tuple(float(x) for x in np.asarray(scene.params["camera"]["up"]))
+        self.rooms = room_boxes(scene)
         self.tabs: dict[int, Tab] = {}
         self.server = None
         self._lock = threading.Lock()
