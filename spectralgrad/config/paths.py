@@ -60,7 +60,10 @@ def replace(params: dict, path: str, value) -> dict:
     if isinstance(value, jax.core.Tracer):
         new = jnp.broadcast_to(value.astype(old.dtype), old.shape)
     else:
-        new = jnp.asarray(value, dtype=old.dtype)
+        # Cast in numpy, then one transfer: `jnp.asarray` compiles a program
+        # on its first call in a process (a conversion from float64, a stage
+        # of a 0-d value), which a viewer's first camera move would wait for.
+        new = jax.device_put(np.asarray(value, dtype=old.dtype))
         if new.shape != old.shape:
             if new.ndim == 0:
                 new = jnp.broadcast_to(new, old.shape)
