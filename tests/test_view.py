@@ -234,6 +234,43 @@ def test_the_viewer_keeps_the_eye_in_the_room_the_config_camera_is_in():
     assert room_boxes(outside) == []
 
 
+def test_the_tab_drops_camera_reports_until_the_browser_takes_the_given_camera(monkeypatch):
+    """A new tab's browser reports viser's default pose before it takes the
+    config's camera: that report and the echo of the given camera are
+    dropped, the next move is rendered, and a browser that never echoes stops
+    being waited for after `GIVEN_WAIT_S`."""
+    import types
+
+    from spectralgrad.viewer import server
+
+    clock = [100.0]
+    monkeypatch.setattr(server.time, "monotonic", lambda: clock[0])
+    viewer = types.SimpleNamespace(rooms=[], up=(0.0, 1.0, 0.0))
+    tab = server.Tab(viewer)
+
+    def cam(position):
+        return vcam.BrowserCamera(tuple(position), (1.0, 0.0, 0.0, 0.0), (5.0, 5.0, 5.0), 0.8, 1.6)
+
+    def posted():
+        request = tab.slot.take(0)
+        return None if request is None else request.values["camera"].position
+
+    given = (1.6, 6.2, 9.6)
+    tab.give_camera(cam(given))
+    assert posted() == given
+    tab.camera_update(cam((3.0, 3.0, 3.0)))  # viser's default, sent before it took `given`
+    assert posted() is None
+    tab.camera_update(cam(np.float32(given).astype(float)))  # the echo, in float32
+    assert posted() is None
+    tab.camera_update(cam((2.0, 6.0, 9.0)))  # the user's drag
+    assert posted() == (2.0, 6.0, 9.0)
+    tab.give_camera(cam(given))  # a reset the browser never echoes
+    assert posted() == given
+    clock[0] += server.GIVEN_WAIT_S + 0.1
+    tab.camera_update(cam((2.5, 6.0, 9.0)))
+    assert posted() == (2.5, 6.0, 9.0)
+
+
 SMALL = [("render.width", 64), ("render.height", 48)]
 
 

@@ -101,6 +101,11 @@ class Frame:
         self.camera = camera  # the BrowserCamera it was rendered for
 
 
+# How long a tab drops the browser's camera reports after the server set its
+# camera, waiting for the report of that camera (a round trip to the browser).
+GIVEN_WAIT_S = 2.0
+
+
 class Tab:
     """One browser tab: its parameters, lit textures, panel and worker."""
 
@@ -123,6 +128,9 @@ class Tab:
         self.error = ""
         self.handles: dict[tuple[str, int | None], Any] = {}
         self.status = None
+        # The camera the server last gave the browser, until the browser
+        # reports it (`camera_update`), with the time it waits for that.
+        self._given: tuple[np.ndarray, float] | None = None
         self.worker = Worker(self.slot, self.frame, on_error=self._error, command=self.command)
 
     # ---- called from viser's threads: no JAX here
@@ -137,6 +145,27 @@ class Tab:
             base.reshape(-1)[index] = value
         self.overrides[path] = base
         self.slot.post(params=dict(self.overrides))
+
+    def give_camera(self, cam: vcam.BrowserCamera) -> None:
+        """Render `cam`, which the server has just set on the browser's camera."""
+        self._given = (np.asarray(cam.position, np.float64), time.monotonic() + GIVEN_WAIT_S)
+        self.set_camera(cam, still=True)
+
+    def camera_update(self, cam: vcam.BrowserCamera) -> None:
+        """The browser's camera moved. Reports sent before the browser took the
+        camera the server gave it (viser's default pose of a new tab, the
+        dragged pose before a reset) are stale and dropped, and so is the
+        report of the given camera itself (already rendered): without that, a
+        new tab renders viser's default view between two of the config's."""
+        if self._given is not None:
+            position, until = self._given
+            if np.allclose(cam.position, position, rtol=0, atol=1e-4 * (1 + np.abs(position))):
+                self._given = None
+                return
+            if time.monotonic() < until:
+                return
+            self._given = None
+        self.set_camera(cam)
 
     def set_camera(self, cam: vcam.BrowserCamera, still: bool = False) -> None:
         kept = vcam.keep_inside(cam, self.viewer.rooms, self.viewer.up)
@@ -331,8 +360,8 @@ class Viewer:
             cam.position = first.position
             cam.look_at = first.look_at
             cam.fov = first.fov
-        cam.on_update(lambda c: tab.set_camera(_camera_snapshot(c)))
-        tab.set_camera(first, still=True)
+        cam.on_update(lambda c: tab.camera_update(_camera_snapshot(c)))
+        tab.give_camera(first)
 
     def _disconnect(self, client) -> None:
         with self._lock:
@@ -386,7 +415,7 @@ class Viewer:
             tab.client.camera.position = first.position
             tab.client.camera.look_at = first.look_at
             tab.client.camera.fov = first.fov
-        tab.set_camera(first, still=True)
+        tab.give_camera(first)
 
     # ----------------------------------------------------------------- plots
     def _add_plots(self, tab: Tab) -> None:
