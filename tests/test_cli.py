@@ -142,6 +142,75 @@ def test_the_compilation_cache_directory_follows_the_environment(monkeypatch, tm
     assert cache.cache_dir() == tmp_path / "c" / "spectralgrad" / "xla"
 
 
+def test_the_compilation_cache_bound_follows_the_environment(monkeypatch):
+    from spectralgrad.cli import xla_cache as cache
+    from spectralgrad.errors import ConfigError
+
+    monkeypatch.delenv("SPECTRALGRAD_XLA_CACHE_MAX", raising=False)
+    assert cache.max_bytes() == 2 * 1024**3
+    for value, want in [("500M", 500 * 1024**2), ("1.5g", 3 * 1024**3 // 2), ("4096", 4096),
+                        ("64KiB", 65536), ("unlimited", -1)]:  # fmt: skip
+        monkeypatch.setenv("SPECTRALGRAD_XLA_CACHE_MAX", value)
+        assert cache.max_bytes() == want, value
+    for bad in ("4x", "-1G", "0", "nan", "G"):
+        monkeypatch.setenv("SPECTRALGRAD_XLA_CACHE_MAX", bad)
+        with pytest.raises(ConfigError, match="SPECTRALGRAD_XLA_CACHE_MAX"):
+            cache.max_bytes()
+
+
+def test_trim_deletes_the_programs_used_longest_ago(tmp_path):
+    """`xla_cache.trim` against the order written out here: the least
+    recently used of access and modification time goes first, down to the
+    bound; other files are never touched."""
+    from spectralgrad.cli import xla_cache as cache
+
+    day = 86_400 * 10**9
+    # name: (size, access time, modification time), in days
+    files = {"a": (300, 1, 1), "b": (300, 5, 2), "c": (300, 2, 6), "d": (300, 3, 3)}
+    for name, (size, atime, mtime) in files.items():
+        path = tmp_path / f"jit_{name}-cache"
+        path.write_bytes(b"x" * size)
+        os.utime(path, ns=(atime * day, mtime * day))
+    (tmp_path / "notes.txt").write_bytes(b"y" * 5000)
+    os.utime(tmp_path / "notes.txt", ns=(0, 0))
+    assert cache.trim(tmp_path, 1200) == 0
+    assert cache.trim(tmp_path, 700) == 600  # a (day 1), then d (day 3)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["jit_b-cache", "jit_c-cache", "notes.txt"]
+    assert cache.trim(tmp_path, 0) == 600
+    assert cache.trim(tmp_path / "missing", 0) == 0
+
+
+def test_the_command_line_trims_the_compilation_cache_to_its_bound(tmp_path):
+    """At start, the command line deletes the programs used longest ago past
+    `SPECTRALGRAD_XLA_CACHE_MAX` (an old 100 KB program under a 150K bound,
+    not the tiny scene's own, which it then loads); a bad bound is one line
+    and exit 2, with no folder made."""
+    folder = tmp_path / "xla"
+    env = dict(cli_env(), SPECTRALGRAD_XLA_CACHE=str(folder), SPECTRALGRAD_XLA_CACHE_MAX="150K")
+    done = run_cli("info", "tests/data/tiny_scene.toml", env=env)
+    assert done.returncode == 0, done.stderr[-2000:]
+    own = sorted(p.name for p in folder.glob("*-cache"))
+    assert own and sum((folder / n).stat().st_size for n in own) < 100 * 1024
+    old = folder / "jit_old-0123-cache"
+    old.write_bytes(b"x" * 100 * 1024)
+    os.utime(old, ns=(10**9, 10**9))
+    done = run_cli("info", "tests/data/tiny_scene.toml", env=dict(env, JAX_LOG_COMPILES="1"))
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert not old.exists() and sorted(p.name for p in folder.glob("*-cache")) == own
+    hits, compiled = (done.stderr.count(m) for m in ("cache hit", "Finished XLA compilation"))
+    assert hits == compiled > 3, (hits, compiled)  # every program loaded
+    env = dict(
+        cli_env(), SPECTRALGRAD_XLA_CACHE=str(tmp_path / "bad"), SPECTRALGRAD_XLA_CACHE_MAX="4x"
+    )
+    done = run_cli("info", "tests/data/tiny_scene.toml", env=env)
+    assert done.returncode == 2 and done.stdout == "", done
+    assert done.stderr.strip().splitlines() == [
+        "spectralgrad: error: SPECTRALGRAD_XLA_CACHE_MAX: expected a size such as 2G, 500M or "
+        "1000000000, or unlimited (got '4x')"
+    ]
+    assert not (tmp_path / "bad").exists()
+
+
 def test_a_second_run_loads_every_program_from_the_cache(tmp_path):
     """The command line keeps every program it compiles, not only those that
     took over a second (JAX's default): a second `info` compiles none."""
