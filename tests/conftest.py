@@ -19,6 +19,9 @@ if not os.environ.get("SPECTRALGRAD_TEST_XLA_CACHE"):
     os.environ["SPECTRALGRAD_TEST_XLA_CACHE"] = _cache
     atexit.register(shutil.rmtree, _cache, ignore_errors=True)
 os.environ["SPECTRALGRAD_XLA_CACHE"] = os.environ["SPECTRALGRAD_TEST_XLA_CACHE"]
+# Without a bound (`xla_cache.trim`): the folder is deleted at exit, and a
+# bound would list its thousands of entries at every process's start.
+os.environ.setdefault("SPECTRALGRAD_XLA_CACHE_MAX", "unlimited")
 
 import jax  # noqa: E402
 import pytest  # noqa: E402
