@@ -23,6 +23,20 @@ os.environ["SPECTRALGRAD_XLA_CACHE"] = os.environ["SPECTRALGRAD_TEST_XLA_CACHE"]
 # bound would list its thousands of entries at every process's start.
 os.environ.setdefault("SPECTRALGRAD_XLA_CACHE_MAX", "unlimited")
 
+# LLVM's optimisation off (XLA's CPU backend at level 0, the default being
+# 3), in this process and the subprocesses that inherit it: the suite
+# compiles thousands of programs and runs most of them a few times, so
+# compiling is most of its time (docs/performance.md#the-test-suite). XLA's
+# own passes (fusion, layout, buffer assignment) are unchanged, and results
+# differ from the default level's by float rounding only; the shipped
+# configs are also rendered at the default level
+# (`test_devices.py::test_every_shipped_config_renders_the_one_device_image`).
+# An `XLA_FLAGS` that sets the level already is left as it is.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
+    ).strip()
+
 import jax  # noqa: E402
 import pytest  # noqa: E402
 

@@ -41,9 +41,15 @@ def rel(a, b):
 """
 
 
-def _child(body: str) -> dict:
+def _child(body: str, default_level: bool = False) -> dict:
+    """Run `body` after `_PRELUDE` in a child process; **returns** the JSON of
+    its last line. `default_level`: XLA's default optimisation of its CPU
+    code, not the suite's level 0 (`tests/conftest.py`)."""
     code = _PRELUDE + textwrap.dedent(body)
     env = dict(os.environ, JAX_PLATFORMS="cpu")
+    if default_level:
+        flags = env.get("XLA_FLAGS", "").split()
+        env["XLA_FLAGS"] = " ".join(f for f in flags if "xla_backend_optimization_level" not in f)
     done = subprocess.run(
         [sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, env=env, timeout=900
     )
@@ -51,16 +57,25 @@ def _child(body: str) -> dict:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-def test_every_shipped_config_renders_the_one_device_image():
+SHIPPED_SETS = [("render.width", 96), ("render.height", 72)]
+
+
+def test_every_shipped_config_renders_the_one_device_image(tmp_path):
+    """Compiled as a user's programs are (XLA's default optimisation level),
+    and its one-device images equal this process's, compiled at the suite's
+    level 0, to float rounding."""
+    images = tmp_path / "one.npz"
     out = _child(
-        """
-        errors = {}
+        f"""
+        errors, images = {{}}, {{}}
         for path in scene_configs():
-            sets = [("render.width", 96), ("render.height", 72)]
-            one, two = pair(str(path), sets)
-            errors[path.name] = rel(sg.render(one), sg.render(two))
+            one, two = pair(str(path), {SHIPPED_SETS!r})
+            images[path.name] = np.asarray(sg.render(one))
+            errors[path.name] = rel(images[path.name], sg.render(two))
+        np.savez({str(images)!r}, **images)
         print(json.dumps(errors))
-        """
+        """,
+        default_level=True,
     )
     # The room large enough for the camera's sparse loops is
     # `test_rays_are_split_and_uneven_shares_are_padded`'s; float64 images
@@ -71,6 +86,20 @@ def test_every_shipped_config_renders_the_one_device_image():
     # more than 1e-6 of its brightest pixel).
     for name, error in out.items():
         assert error <= 2e-6, (name, error)
+    import numpy as np
+
+    import spectralgrad as sg
+    from experiments.render_all import scene_configs
+
+    default = np.load(images)
+    for path in scene_configs():
+        image = np.asarray(sg.render(sg.load_scene(path, SHIPPED_SETS)), np.float64)
+        want = default[path.name].astype(np.float64)
+        error = np.max(np.abs(image - want)) / np.max(np.abs(want))
+        # float32 sums of thousands of splats, compiled to other instructions
+        # (fused multiply-adds, vector widths): prism_luxcore.toml's differ by
+        # 4e-4 of its brightest pixel; a miscompile would differ by far more.
+        assert error <= 1e-3, (path.name, error)
 
 
 def test_gradients_equal_the_one_device_gradients():
