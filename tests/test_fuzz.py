@@ -26,6 +26,12 @@ from spectralgrad.cli import main as cli
 from spectralgrad.config import schema
 
 EXAMPLES = int(os.environ.get("SPECTRALGRAD_FUZZ_EXAMPLES", "30"))
+# `make test`'s cases are the same on every run (hypothesis derandomised), so
+# that a failure replays and the time repeats: a valid case renders to the
+# end, and its cost depends on the sizes drawn (the fuzz took 9 s in one run of
+# the suite and 120 s in another, 2026-12-24). A run that sets the count
+# explores new cases each time.
+RANDOM = "SPECTRALGRAD_FUZZ_EXAMPLES" in os.environ
 # Renders that pass validation compile a new program each (seconds): only the
 # first few are run to the end; every invalid one is.
 VALID_RENDERS = int(os.environ.get("SPECTRALGRAD_FUZZ_RENDERS", "2"))
@@ -177,6 +183,7 @@ def _check(code, err, argv):
 @pytest.mark.slow
 @settings(
     max_examples=EXAMPLES,
+    derandomize=not RANDOM,
     deadline=None,
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
     database=None,
