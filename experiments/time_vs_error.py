@@ -74,8 +74,11 @@ def sweeps(scene, quick: bool) -> tuple[dict, list[dict]]:
         "render.height": h,
         "wavelengths.bins": 420,
         "render.texel_density": 64.0,
-        "render.supersampling": 4,
-        "render.adaptive_supersampling": False,  # every pixel 16 rays
+        # Every pixel 64 rays, on an 8 x 8 grid of sub-pixel positions
+        # (i + 1/2) / 8 that no swept setting (1 to 4 per side) shares: with 4
+        # x 4, the sweep's 4 x 4 edge pixels traced the reference's own rays.
+        "render.supersampling": 8,
+        "render.adaptive_supersampling": False,
     }
     default = {
         "render.width": w,
