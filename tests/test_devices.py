@@ -10,8 +10,11 @@ import subprocess
 import sys
 import textwrap
 
+import numpy as np
 import pytest
 
+import spectralgrad as sg
+from experiments.render_all import scene_configs
 from tests.subprocesses import REPO
 
 pytestmark = pytest.mark.slow
@@ -86,11 +89,6 @@ def test_every_shipped_config_renders_the_one_device_image(tmp_path):
     # more than 1e-6 of its brightest pixel).
     for name, error in out.items():
         assert error <= 2e-6, (name, error)
-    import numpy as np
-
-    import spectralgrad as sg
-    from experiments.render_all import scene_configs
-
     default = np.load(images)
     for path in scene_configs():
         image = np.asarray(sg.render(sg.load_scene(path, SHIPPED_SETS)), np.float64)

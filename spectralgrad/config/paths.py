@@ -60,15 +60,15 @@ def replace(params: dict, path: str, value) -> dict:
     if isinstance(value, jax.core.Tracer):
         new = jnp.broadcast_to(value.astype(old.dtype), old.shape)
     else:
-        # Cast in numpy, then one transfer: `jnp.asarray` compiles a program
-        # on its first call in a process (a conversion from float64, a stage
-        # of a 0-d value), which a viewer's first camera move would wait for.
-        new = jax.device_put(np.asarray(value, dtype=old.dtype))
-        if new.shape != old.shape:
-            if new.ndim == 0:
-                new = jnp.broadcast_to(new, old.shape)
-            else:
+        # Cast and broadcast in numpy, then one transfer: `jnp.asarray` and
+        # `jnp.broadcast_to` compile a program on their first call in a
+        # process, which a viewer's first camera move would wait for.
+        host = np.asarray(value, dtype=old.dtype)
+        if host.shape != old.shape:
+            if host.ndim != 0:
                 raise ConfigError(path, f"expected shape {old.shape}", np.asarray(value).tolist())
+            host = np.broadcast_to(host, old.shape)
+        new = jax.device_put(host)
     parts = path.split(".")
 
     def rebuild(node, i):

@@ -147,8 +147,16 @@ class Tab:
         self.slot.post(params=dict(self.overrides))
 
     def give_camera(self, cam: vcam.BrowserCamera) -> None:
-        """Render `cam`, which the server has just set on the browser's camera."""
+        """Set the browser's camera to `cam` (a new tab's first view, a reset)
+        and render it; the browser's reports are dropped until it reports
+        `cam` back (`camera_update`)."""
         self._given = (np.asarray(cam.position, np.float64), time.monotonic() + GIVEN_WAIT_S)
+        if self.client is not None:
+            camera = self.client.camera
+            with self.client.atomic():
+                camera.position = cam.position
+                camera.look_at = cam.look_at
+                camera.fov = cam.fov
         self.set_camera(cam, still=True)
 
     def camera_update(self, cam: vcam.BrowserCamera) -> None:
@@ -354,14 +362,9 @@ class Viewer:
         self._build_panel(tab)
         tab.worker.start()
         cam = client.camera
-        first = self.first_camera._replace(aspect=float(cam.aspect))
-        with client.atomic():
-            cam.up_direction = self.up
-            cam.position = first.position
-            cam.look_at = first.look_at
-            cam.fov = first.fov
+        cam.up_direction = self.up
         cam.on_update(lambda c: tab.camera_update(_camera_snapshot(c)))
-        tab.give_camera(first)
+        tab.give_camera(self.first_camera._replace(aspect=float(cam.aspect)))
 
     def _disconnect(self, client) -> None:
         with self._lock:
@@ -410,12 +413,7 @@ class Viewer:
             tab.handles[(c.path, c.index)].value = c.value
         tab.overrides.clear()
         tab.slot.post(params={})
-        first = self.first_camera._replace(aspect=float(tab.client.camera.aspect))
-        with tab.client.atomic():
-            tab.client.camera.position = first.position
-            tab.client.camera.look_at = first.look_at
-            tab.client.camera.fov = first.fov
-        tab.give_camera(first)
+        tab.give_camera(self.first_camera._replace(aspect=float(tab.client.camera.aspect)))
 
     # ----------------------------------------------------------------- plots
     def _add_plots(self, tab: Tab) -> None:
