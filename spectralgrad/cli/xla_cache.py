@@ -12,11 +12,10 @@ The folder is bounded: where its programs take more than
 `SPECTRALGRAD_XLA_CACHE_MAX` (default 2G; a number of bytes with an optional
 K, M or G, or `unlimited`), `enable_compilation_cache` deletes those used
 longest ago (`trim`), once per process. Each scene structure (image size,
-bins, objects, devices) compiles programs of its own (`spectralgrad render
-configs/room.toml` writes 0.7 MB of them), so without a bound the folder only
-grows. Listing 3,600 entries took 77 ms on a 2-core host (2026-12-23). JAX's
-own bound (`jax_compilation_cache_max_size`) is not used: it lists the folder
-and reads a file per entry at every write (0.9 s at those 3,600 entries).
+bins, objects, devices) compiles programs of its own, so without a bound the
+folder only grows. `trim` lists the folder once (`os.scandir`, no file
+opened). JAX's own bound (`jax_compilation_cache_max_size`) is not used: it
+lists the folder and reads a file per entry at every write.
 """
 
 from __future__ import annotations
