@@ -15,7 +15,7 @@ import pytest
 
 import spectralgrad as sg
 from experiments.render_all import scene_configs
-from tests.subprocesses import REPO
+from tests.subprocesses import REPO, default_xla_level
 
 pytestmark = pytest.mark.slow
 
@@ -51,8 +51,7 @@ def _child(body: str, default_level: bool = False) -> dict:
     code = _PRELUDE + textwrap.dedent(body)
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     if default_level:
-        flags = env.get("XLA_FLAGS", "").split()
-        env["XLA_FLAGS"] = " ".join(f for f in flags if "xla_backend_optimization_level" not in f)
+        env = default_xla_level(env)
     done = subprocess.run(
         [sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, env=env, timeout=900
     )

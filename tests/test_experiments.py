@@ -10,6 +10,8 @@ import sys
 import numpy as np
 import pytest
 
+from tests.subprocesses import default_xla_level
+
 ROOM = str(pathlib.Path(__file__).resolve().parents[1] / "configs" / "room.toml")
 
 
@@ -165,6 +167,15 @@ def test_peak_rss_is_the_commands_own_not_its_parents():
     del held
 
 
+@pytest.fixture
+def default_level(monkeypatch):
+    """The measured processes compile at XLA's default level, as a user's do:
+    at the suite's level 0 a fit's compile peaks lower (2024 MiB against an
+    estimate of 4164 in one run)."""
+    monkeypatch.setenv("XLA_FLAGS", default_xla_level(dict(os.environ))["XLA_FLAGS"])
+
+
+@pytest.mark.usefixtures("default_level")
 def test_estimated_fit_memory_is_above_a_real_fit():
     """`fit`'s memory check against the peak RSS of `spectralgrad fit` on the
     fit config with the largest peak per estimated byte (the prism's beams,
@@ -176,6 +187,7 @@ def test_estimated_fit_memory_is_above_a_real_fit():
     assert peak < estimate < 2 * peak, (estimate, peak)
 
 
+@pytest.mark.usefixtures("default_level")
 @pytest.mark.parametrize("devices", ["1", "4"])
 def test_estimated_peak_memory_is_above_a_real_render(devices):
     """`info`'s estimate against the peak RSS of `spectralgrad render` on a
