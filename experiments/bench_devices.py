@@ -13,14 +13,27 @@ camera pass (glass: the general camera path) at 640x480, and the gradient of an
 image loss on the room at 160x120. Each row prints the median wall time per
 call on one device and on all, the speed-up, and the cores busy (CPU time over
 wall time: 1.0 is one core's worth of work) of each.
+
+    .venv/bin/python -m experiments.bench_devices --processes --rounds 3
+
+compares processes instead, as the command line starts them: each round of a
+case runs one process whose CPU shows as one device
+(`SPECTRALGRAD_CPU_DEVICES=1`) and one whose CPU shows as one device per core
+(`render.devices = "auto"`), in alternating order. Inside one process that
+shows the CPU as several devices, a pass on one of them is slower than the
+same pass in a process that shows one device (XLA:CPU then shares its
+threads between the devices), which favours the split.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import pathlib
 import statistics
+import subprocess
+import sys
 import time
 
 from spectralgrad.cli.devices import show_cpu_devices
@@ -74,31 +87,92 @@ def _time(fn, repeats: int) -> tuple[float, float]:
     return statistics.median(walls), busy
 
 
+def _child(name: str, devices: str, repeats: int) -> None:
+    """One case in this process on `devices` (1 or auto): one JSON line."""
+    show_cpu_devices()
+    import jax
+
+    (config, size, what) = next(c[1:] for c in CASES if c[0] == name)
+    d = 1 if devices == "1" else "auto"
+    wall, busy = _time(_call(config, size, what, d), repeats)
+    print(json.dumps({"wall": wall, "busy": busy, "devices": jax.device_count()}))
+
+
+def _in_process(config, size, what, rounds: int, repeats: int):
+    """Both settings in this process, alternated: wall times and busy per setting."""
+    calls = {d: _call(config, size, what, d) for d in (1, "auto")}
+    times = {1: [], "auto": []}
+    busy = {1: [], "auto": []}
+    for _ in range(rounds):
+        for d in (1, "auto"):
+            wall, b = _time(calls[d], repeats)
+            times[d].append(wall)
+            busy[d].append(b)
+    return times, busy, None
+
+
+def _in_processes(name: str, rounds: int, repeats: int):
+    """Each round, a one-device process and a one-device-per-core process,
+    in alternating order: wall times and busy per setting."""
+    times = {1: [], "auto": []}
+    busy = {1: [], "auto": []}
+    count = None
+    for r in range(rounds):
+        for d in (1, "auto") if r % 2 == 0 else ("auto", 1):
+            env = dict(os.environ)
+            if d == 1:
+                env["SPECTRALGRAD_CPU_DEVICES"] = "1"
+            done = subprocess.run(
+                [sys.executable, "-m", "experiments.bench_devices", "--child", name, str(d)]
+                + ["--repeats", str(repeats)],
+                env=env,
+                capture_output=True,
+                text=True,
+            )
+            if done.returncode:
+                sys.stderr.write(done.stderr)
+                raise SystemExit(f"{name} on devices={d}: exit {done.returncode}")
+            row = json.loads(done.stdout.strip().splitlines()[-1])
+            times[d].append(row["wall"])
+            busy[d].append(row["busy"])
+            if d == "auto":
+                count = row["devices"]
+    return times, busy, count
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rounds", type=int, default=2, help="alternated rounds per case")
     parser.add_argument("--repeats", type=int, default=5, help="warm calls per round")
     parser.add_argument("--cases", nargs="*", help="names of cases to run (default: all)")
     parser.add_argument("--json", type=pathlib.Path, help="also write the numbers here")
+    parser.add_argument(
+        "--processes",
+        action="store_true",
+        help="one process per setting and round, as the command line starts them",
+    )
+    parser.add_argument("--child", nargs=2, metavar=("CASE", "DEVICES"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
-    count = show_cpu_devices()
-    import jax
+    if args.child:
+        _child(*args.child, args.repeats)
+        return 0
+    if args.processes:
+        print("one process per setting and round: 1 device against one per core")
+    else:
+        count = show_cpu_devices()
+        import jax
 
-    asked = f"set to {count}" if count else "as JAX had them"
-    print(f"{jax.device_count()} {jax.default_backend()} devices ({asked})")
+        asked = f"set to {count}" if count else "as JAX had them"
+        print(f"{jax.device_count()} {jax.default_backend()} devices ({asked})")
     rows = []
     print(f"{'case':24s} {'1 device':>10s} {'all':>10s} {'speed-up':>9s}  cores busy (1 / all)")
     for name, config, size, what in CASES:
         if args.cases and name not in args.cases:
             continue
-        calls = {d: _call(config, size, what, d) for d in (1, "auto")}
-        times = {1: [], "auto": []}
-        busy = {1: [], "auto": []}
-        for _ in range(args.rounds):
-            for d in (1, "auto"):
-                wall, b = _time(calls[d], args.repeats)
-                times[d].append(wall)
-                busy[d].append(b)
+        if args.processes:
+            times, busy, count = _in_processes(name, args.rounds, args.repeats)
+        else:
+            times, busy, count = _in_process(config, size, what, args.rounds, args.repeats)
         one, every = statistics.median(times[1]), statistics.median(times["auto"])
         row = {
             "case": name,
@@ -107,7 +181,12 @@ def main(argv=None) -> int:
             "speedup": one / every,
             "busy_one": statistics.median(busy[1]),
             "busy_all": statistics.median(busy["auto"]),
-            "devices": jax.device_count(),
+            # every round's time: across processes a pass can run at one of
+            # two speeds, which a median of few rounds hides
+            "one_device_rounds_ms": [1000 * t for t in times[1]],
+            "all_devices_rounds_ms": [1000 * t for t in times["auto"]],
+            "devices": count or _device_count(),
+            "processes": args.processes,
         }
         rows.append(row)
         print(
@@ -119,6 +198,12 @@ def main(argv=None) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(rows, indent=2))
     return 0
+
+
+def _device_count() -> int:
+    import jax
+
+    return jax.device_count()
 
 
 if __name__ == "__main__":

@@ -5,6 +5,7 @@ import json
 import math
 import os
 import pathlib
+import statistics
 import sys
 
 import numpy as np
@@ -151,6 +152,25 @@ def test_bench_devices_one_case(tmp_path, capsys):
     assert row["one_device_ms"] > 0 and row["all_devices_ms"] > 0
     assert math.isclose(row["speedup"], row["one_device_ms"] / row["all_devices_ms"])
     assert "prism lightmap+beams" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_bench_devices_across_processes_one_case(tmp_path, capsys):
+    """`--processes` runs each setting in a process of its own, as the
+    command line starts it: one CPU device, or one per core."""
+    from spectralgrad.cli.devices import cpu_devices
+
+    out_json = tmp_path / "devices.json"
+    load("bench_devices").main(
+        ["--processes", "--cases", "prism lightmap+beams", "--rounds", "2", "--repeats", "1"]
+        + ["--json", str(out_json)]
+    )
+    (row,) = json.loads(out_json.read_text())
+    assert row["processes"] is True and row["devices"] == cpu_devices()
+    assert len(row["one_device_rounds_ms"]) == len(row["all_devices_rounds_ms"]) == 2
+    assert row["one_device_ms"] == statistics.median(row["one_device_rounds_ms"])
+    assert math.isclose(row["speedup"], row["one_device_ms"] / row["all_devices_ms"])
+    assert "one process per setting and round" in capsys.readouterr().out
 
 
 def test_peak_rss_is_the_commands_own_not_its_parents():
