@@ -195,9 +195,14 @@ def pixel_counts(st, data, params, lightmap) -> dict:
 
     from spectralgrad.passes import camera
     from spectralgrad.passes import compose as renderer
+    from spectralgrad.passes.devices import on_devices
     from spectralgrad.passes.tiles import DEFAULT_TILING as tiling
 
+    # Wholly on the devices, as the camera pass runs (`passes.devices`): the
+    # frame's tables built outside the split and read inside it would be
+    # arrays of another mesh.
     @jax.jit
+    @functools.partial(on_devices, count=st.devices)
     def counts(data, params, lightmap):
         world, folded = renderer.prepare(st, data, params)
         tiles, _, (hit, flag) = camera._first_loop(

@@ -156,15 +156,23 @@ def test_rays_are_split_and_uneven_shares_are_padded():
             "camera": compose.camera_jit.lower(s, d, p, lit).compile().as_text(),
             "lightmap": compose.lightmap_jit.lower(s, d, p).compile().as_text(),
         }
+        from experiments.bench_render import pixel_counts
+        counts = [
+            pixel_counts(x.structure, x.data, x.params, sg.light_scene(x)) for x in (one, two)
+        ]
         print(json.dumps({
             "error": rel(a, b),
             "devices": len(b.sharding.device_set),
             "gathers": {k: v.count("all-gather") for k, v in hlo.items()},
+            "counts": counts,
         }))
         """
     )
     assert out["error"] <= 1e-6
     assert out["devices"] == 2
+    # `bench_render --breakdown` counts the same pixels on two devices
+    one, two = out["counts"]
+    assert one == two and one["shadow_edge_pixels"] > 0, out["counts"]
     assert all(count > 0 for count in out["gathers"].values()), out["gathers"]
 
 
