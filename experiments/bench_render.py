@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -181,9 +182,57 @@ def breakdown(st, data, params, lightmap, timed) -> dict:
         "warm_primary_nearest_hit_s": timed(lambda: nearest(data, params)),
         "warm_camera_without_specular_s": timed(lambda: no_spec(data, params, lightmap)),
     }
+    rows.update(camera_threads(st, data, params, lightmap))
     if st.adaptive_supersampling and st.pixel_shadows:
         rows.update(pixel_counts(st, data, params, lightmap))
     return rows
+
+
+def camera_threads(st, data, params, lightmap, calls: int = 20) -> dict:
+    """Wall and CPU seconds per warm camera-only call (the mean of `calls`),
+    and the CPU seconds of its two busiest threads (Linux's per-thread
+    counters; nothing elsewhere): which threads do the work, and how much."""
+    from spectralgrad.passes import compose as renderer
+
+    def run():
+        return renderer.camera_jit(st, data, params, lightmap)
+
+    jax.block_until_ready(run())
+    before, cpu, wall = _thread_cpu(), time.process_time(), time.perf_counter()
+    for _ in range(calls):
+        jax.block_until_ready(run())
+    wall, cpu, after = time.perf_counter() - wall, time.process_time() - cpu, _thread_cpu()
+    if not after:
+        return {}
+    used = sorted(
+        ((t - before.get(k, (name, 0.0))[1], name) for k, (name, t) in after.items()),
+        reverse=True,
+    )
+    rows = {"camera_wall_per_call_s": wall / calls, "camera_cpu_per_call_s": cpu / calls}
+    for i, (t, name) in enumerate(used[:2]):
+        rows[f"camera_thread_{i + 1}_cpu_per_call_s"] = t / calls
+        rows[f"camera_thread_{i + 1}_name"] = name
+    return rows
+
+
+def _thread_cpu() -> dict:
+    """{thread id: (name, user + system CPU seconds)} of this process ({} off Linux)."""
+    tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    out = {}
+    try:
+        tasks = os.listdir("/proc/self/task")
+    except OSError:
+        return out
+    for tid in tasks:
+        try:
+            with open(f"/proc/self/task/{tid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            with open(f"/proc/self/task/{tid}/comm") as f:
+                name = f.read().strip()
+        except OSError:  # the thread has ended
+            continue
+        out[tid] = (name, (int(fields[11]) + int(fields[12])) / tick)  # utime, stime
+    return out
 
 
 def pixel_counts(st, data, params, lightmap) -> dict:

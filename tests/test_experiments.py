@@ -95,6 +95,12 @@ def test_bench_render_small(tmp_path, capsys):
     )
     assert rows["image"] == "32x24x1 spp" and rows["triangles"] > 0 and rows["texels"] > 0
     assert rows["devices"] == 1  # --devices 1, the default
+    if sys.platform == "linux":  # per-thread CPU time from /proc/self/task
+        assert rows["camera_wall_per_call_s"] > 0 and rows["camera_cpu_per_call_s"] > 0
+        one, two = rows["camera_thread_1_cpu_per_call_s"], rows["camera_thread_2_cpu_per_call_s"]
+        tick = 1 / os.sysconf("SC_CLK_TCK") / 20  # one clock tick over the 20 calls
+        assert 0 <= two <= one <= rows["camera_cpu_per_call_s"] + tick
+        assert rows["camera_thread_1_name"] and rows["camera_thread_2_name"]
 
 
 @pytest.mark.slow
