@@ -3,7 +3,9 @@
 XLA:CPU runs the iterations of a pass's loop one after another on one device,
 and spreads only some operations over the cores; split across one CPU device
 per core (`passes.devices`), the room's camera and lightmap passes at 640x480
-measured 1.4x faster on two cores (`experiments/bench_devices.py`). The count
+measured 1.2-1.6x faster on two cores than in a process showing one device,
+and the room at 1920x1080 within 12 % of it (`experiments/bench_devices.py
+--processes`, docs/devices.md). The count
 is fixed when JAX starts its CPU backend, so the command line sets it first:
 one device per core this process may run on, or `SPECTRALGRAD_CPU_DEVICES`.
 The cores are those of the process's CPU affinity, capped by a cgroup's CPU
