@@ -12,6 +12,10 @@ a fresh subprocess so that its peak RSS is its own:
 
     .venv/bin/python -m experiments.bench_render configs/room.toml --grad
 
+`--grad-option NAME=VALUE` compiles the gradient's program (not the forward
+it is compared with) with an XLA option, such as
+`xla_cpu_use_fusion_emitters=false` (docs/gradients.md).
+
 It runs on one CPU device unless `--devices auto`, which shows the CPU as one
 device per core, as the command line does, so that the shipped
 `render.devices = "auto"` splits each pass as a user's render does; the
@@ -61,6 +65,14 @@ def _parser() -> argparse.ArgumentParser:
         choices=("1", "auto"),
         default="1",
         help="CPU devices: one (default), or one per core as the command line sets them up",
+    )
+    p.add_argument(
+        "--grad-option",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="with --grad: an XLA compiler option for the gradient's program alone (repeatable),"
+        " e.g. xla_cpu_use_fusion_emitters=false; the forward keeps XLA's defaults",
     )
     p.add_argument("--grad-case", choices=GRAD_CASES, help=argparse.SUPPRESS)
     return p
@@ -355,7 +367,7 @@ def grad_case(args) -> None:
     def loss(p, data, fixed, w):
         return jnp.sum(w * forward(p, data, fixed) ** 2)
 
-    grad = jax.jit(jax.grad(loss))
+    grad = jax.jit(jax.grad(loss), compiler_options=_compiler_options(args.grad_option) or None)
     fwd = jax.jit(forward)
     inputs = (params, data, fixed, w)
     jax.block_until_ready(inputs)
@@ -378,6 +390,7 @@ def grad_case(args) -> None:
     row = {
         "image": f"{st.width}x{st.height}",
         "devices": len(jax.devices()),
+        "grad_options": " ".join(args.grad_option) or "-",  # --grad-option
         "grad_compile_s": t_compile,  # tracing, lowering and XLA's compile
         "grad_compile_cpu_s": c_compile,  # less sensitive to other load on the host
         "grad_trace_s": t_trace,  # JAX's trace of the gradient (Python)
@@ -399,6 +412,24 @@ def grad_case(args) -> None:
         "grad_temp_mib": _temp_mib(compiled),
     }
     print(json.dumps(row))
+
+
+def _compiler_options(pairs) -> dict:
+    """`NAME=VALUE` strings as XLA compiler options: true/false as booleans,
+    integers as integers, anything else as the string."""
+    options = {}
+    for pair in pairs:
+        name, sep, value = pair.partition("=")
+        if not sep or not name:
+            raise SystemExit(f"--grad-option: expected NAME=VALUE, got {pair!r}")
+        if value.lower() in ("true", "false"):
+            options[name] = value.lower() == "true"
+        else:
+            try:
+                options[name] = int(value)
+            except ValueError:
+                options[name] = value
+    return options
 
 
 def _peak_rss_mib() -> float:

@@ -6,6 +6,7 @@ import math
 import os
 import pathlib
 import statistics
+import subprocess
 import sys
 
 import numpy as np
@@ -54,6 +55,30 @@ def test_bench_render_grad_small(tmp_path, capsys):
     assert row["grad_warm_s"] > 0 and row["forward_warm_s"] > 0
     assert row["peak_rss_mib"] > 100 and row["grad_temp_mib"] > 0
     assert "grad_over_forward" in capsys.readouterr().out
+    assert row["grad_options"] == "-"
+
+
+def test_bench_render_grad_option_reaches_the_gradients_program(tmp_path):
+    from experiments.bench_render import _compiler_options
+
+    assert _compiler_options(["a=false", "b=3", "c=x=y"]) == {"a": False, "b": 3, "c": "x=y"}
+    with pytest.raises(SystemExit, match="NAME=VALUE"):
+        _compiler_options(["novalue"])
+    out_json = tmp_path / "grad.json"
+    options = ["--grad-option", "xla_cpu_use_fusion_emitters=false"]
+    load("bench_render").main(
+        [ROOM, "--grad", "--cases", "lightmap", "--json", str(out_json), "--repeats", "1"]
+        + ["--width", "24", "--height", "16", "--set", "render.texel_density=2", *options]
+    )
+    row = json.loads(out_json.read_text())["lightmap"]
+    assert row["grad_options"] == "xla_cpu_use_fusion_emitters=false"
+    assert row["grad_warm_s"] > 0 and row["peak_rss_mib"] > 100
+    # XLA itself reads the option: one it does not know fails the compile
+    with pytest.raises(subprocess.CalledProcessError):
+        load("bench_render").main(
+            [ROOM, "--grad", "--cases", "lightmap", "--repeats", "1", "--width", "24"]
+            + ["--height", "16", "--grad-option", "xla_no_such_option=1"]
+        )
 
 
 def test_bench_render_small(tmp_path, capsys):
