@@ -20,9 +20,8 @@ compares processes instead, as the command line starts them: each round of a
 case runs one process whose CPU shows as one device
 (`SPECTRALGRAD_CPU_DEVICES=1`) and one whose CPU shows as one device per core
 (`render.devices = "auto"`), in alternating order. Inside one process that
-shows the CPU as several devices, a pass on one of them is slower than the
-same pass in a process that shows one device (XLA:CPU then shares its
-threads between the devices), which favours the split.
+shows the CPU as several devices, a pass on one of them measured slower than
+the same pass in a process that shows one device, which favours the split.
 """
 
 from __future__ import annotations
