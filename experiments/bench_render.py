@@ -201,26 +201,35 @@ def breakdown(st, data, params, lightmap, timed) -> dict:
 
 
 def camera_threads(st, data, params, lightmap, calls: int = 20) -> dict:
-    """Wall and CPU seconds per warm camera-only call (the mean of `calls`),
-    and the CPU seconds of its two busiest threads (Linux's per-thread
-    counters; nothing elsewhere): which threads do the work, and how much."""
+    """Wall and CPU seconds and page faults per warm camera-only call (the
+    mean of `calls`), and the CPU seconds of its two busiest threads (Linux's
+    per-thread counters; nothing elsewhere): which threads do the work, how
+    much, and how much of it is mapping memory."""
     from spectralgrad.passes import compose as renderer
 
     def run():
         return renderer.camera_jit(st, data, params, lightmap)
 
     jax.block_until_ready(run())
+    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     before, cpu, wall = _thread_cpu(), time.process_time(), time.perf_counter()
     for _ in range(calls):
         jax.block_until_ready(run())
     wall, cpu, after = time.perf_counter() - wall, time.process_time() - cpu, _thread_cpu()
+    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults
     if not after:
         return {}
     used = sorted(
         ((t - before.get(k, (name, 0.0))[1], name) for k, (name, t) in after.items()),
         reverse=True,
     )
-    rows = {"camera_wall_per_call_s": wall / calls, "camera_cpu_per_call_s": cpu / calls}
+    rows = {
+        "camera_wall_per_call_s": wall / calls,
+        "camera_cpu_per_call_s": cpu / calls,
+        # pages first touched per call: memory the allocator handed back to
+        # the system and mapped again
+        "camera_page_faults_per_call": faults / calls,
+    }
     for i, (t, name) in enumerate(used[:2]):
         rows[f"camera_thread_{i + 1}_cpu_per_call_s"] = t / calls
         rows[f"camera_thread_{i + 1}_name"] = name

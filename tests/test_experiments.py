@@ -122,6 +122,7 @@ def test_bench_render_small(tmp_path, capsys):
     assert rows["devices"] == 1  # --devices 1, the default
     if sys.platform == "linux":  # per-thread CPU time from /proc/self/task
         assert rows["camera_wall_per_call_s"] > 0 and rows["camera_cpu_per_call_s"] > 0
+        assert rows["camera_page_faults_per_call"] >= 0
         one, two = rows["camera_thread_1_cpu_per_call_s"], rows["camera_thread_2_cpu_per_call_s"]
         tick = 1 / os.sysconf("SC_CLK_TCK") / 20  # one clock tick over the 20 calls
         assert 0 <= two <= one <= rows["camera_cpu_per_call_s"] + tick
