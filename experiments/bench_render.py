@@ -6,6 +6,9 @@ Prints one table; `--json FILE` also writes the numbers. Times are wall-clock
 on the host it runs on, whose speed may drift with other work, so compare
 numbers from the same run.
 
+`--ops N` adds the N operations of the compiled camera pass that take the most
+time per call, from a JAX profiler trace.
+
 `--grad` measures `jax.grad` of an image loss instead, per pass (the lightmap
 pass alone, the camera pass over fixed lit textures, and end to end), each in
 a fresh subprocess so that its peak RSS is its own:
@@ -51,6 +54,14 @@ def _parser() -> argparse.ArgumentParser:
         "--breakdown",
         action="store_true",
         help="also time the camera pass's nearest hit alone and the pass without specular",
+    )
+    p.add_argument(
+        "--ops",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also print the N operations of the compiled camera pass that take the most time"
+        " per call (from a JAX profiler trace of 10 warm calls)",
     )
     p.add_argument(
         "--grad",
@@ -153,6 +164,10 @@ def render_times(args) -> dict:
     }
     if args.breakdown:
         rows.update(breakdown(st, data, params, lightmap, timed))
+    if args.ops:
+        run = functools.partial(renderer.camera_jit, st, data, params, lightmap)
+        for name, ms in camera_ops(run, args.ops):
+            rows[f"op {name} ms"] = ms
     return rows
 
 
@@ -234,6 +249,33 @@ def camera_threads(st, data, params, lightmap, calls: int = 20) -> dict:
         rows[f"camera_thread_{i + 1}_cpu_per_call_s"] = t / calls
         rows[f"camera_thread_{i + 1}_name"] = name
     return rows
+
+
+def camera_ops(run, count: int, calls: int = 10) -> list[tuple[str, float]]:
+    """The `count` operations of XLA's compiled program that take the most
+    time per call of `run`, as `(name, ms)`: from a JAX profiler trace of
+    `calls` warm calls, the events of the host's plane by name (loops and
+    conditionals include the operations they run)."""
+    import collections
+    import glob
+    import tempfile
+
+    jax.block_until_ready(run())
+    with tempfile.TemporaryDirectory() as d:
+        with jax.profiler.trace(d):
+            for _ in range(calls):
+                jax.block_until_ready(run())
+        (path,) = glob.glob(f"{d}/**/*.xplane.pb", recursive=True)
+        profile = jax.profiler.ProfileData.from_file(path)
+    total = collections.Counter()
+    for plane in profile.planes:
+        for line in plane.lines:
+            for event in line.events:
+                # the program's own operations, not the Python frames ($...),
+                # the executor or the jitted function around them
+                if not event.name.startswith(("$", "ThunkExecutor", "PjitFunction")):
+                    total[event.name] += event.duration_ns
+    return [(name, ns / 1e6 / calls) for name, ns in total.most_common(count)]
 
 
 def _thread_cpu() -> dict:

@@ -99,6 +99,8 @@ def test_bench_render_small(tmp_path, capsys):
             "--set",
             "render.supersampling=1",
             "--breakdown",
+            "--ops",
+            "3",
         ]
     )
     out = capsys.readouterr().out
@@ -127,6 +129,10 @@ def test_bench_render_small(tmp_path, capsys):
         tick = 1 / os.sysconf("SC_CLK_TCK") / 20  # one clock tick over the 20 calls
         assert 0 <= two <= one <= rows["camera_cpu_per_call_s"] + tick
         assert rows["camera_thread_1_name"] and rows["camera_thread_2_name"]
+    # --ops: the camera program's costliest operations, from a profiler trace
+    ops = {k: v for k, v in rows.items() if k.startswith("op ")}
+    assert len(ops) == 3 and all(v > 0 for v in ops.values()), ops
+    assert not any(k.startswith(("op $", "op ThunkExecutor")) for k in ops), ops
 
 
 @pytest.mark.slow
