@@ -98,7 +98,10 @@ def _child(name: str, devices: str, repeats: int) -> None:
 
 
 def _in_process(config, size, what, rounds: int, repeats: int):
-    """Both settings in this process, alternated: wall times and busy per setting."""
+    """Both settings in this process, alternated: wall times and busy per
+    setting, and this process's device count."""
+    import jax
+
     calls = {d: _call(config, size, what, d) for d in (1, "auto")}
     times = {1: [], "auto": []}
     busy = {1: [], "auto": []}
@@ -107,12 +110,13 @@ def _in_process(config, size, what, rounds: int, repeats: int):
             wall, b = _time(calls[d], repeats)
             times[d].append(wall)
             busy[d].append(b)
-    return times, busy, None
+    return times, busy, jax.device_count()
 
 
 def _in_processes(name: str, rounds: int, repeats: int):
     """Each round, a one-device process and a one-device-per-core process,
-    in alternating order: wall times and busy per setting."""
+    in alternating order: wall times and busy per setting, and the second
+    kind's device count."""
     times = {1: [], "auto": []}
     busy = {1: [], "auto": []}
     count = None
@@ -184,7 +188,7 @@ def main(argv=None) -> int:
             # two speeds, which a median of few rounds hides
             "one_device_rounds_ms": [1000 * t for t in times[1]],
             "all_devices_rounds_ms": [1000 * t for t in times["auto"]],
-            "devices": count or _device_count(),
+            "devices": count,
             "processes": args.processes,
         }
         rows.append(row)
@@ -197,12 +201,6 @@ def main(argv=None) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(rows, indent=2))
     return 0
-
-
-def _device_count() -> int:
-    import jax
-
-    return jax.device_count()
 
 
 if __name__ == "__main__":

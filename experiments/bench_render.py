@@ -162,11 +162,12 @@ def render_times(args) -> dict:
         "warm_full_s": t_full,
         "peak_rss_mib": peak,
     }
+    camera = functools.partial(renderer.camera_jit, st, data, params, lightmap)
     if args.breakdown:
         rows.update(breakdown(st, data, params, lightmap, timed))
+        rows.update(camera_threads(camera))
     if args.ops:
-        run = functools.partial(renderer.camera_jit, st, data, params, lightmap)
-        for name, ms in camera_ops(run, args.ops):
+        for name, ms in camera_ops(camera, args.ops):
             rows[f"op {name} ms"] = ms
     return rows
 
@@ -209,22 +210,16 @@ def breakdown(st, data, params, lightmap, timed) -> dict:
         "warm_primary_nearest_hit_s": timed(lambda: nearest(data, params)),
         "warm_camera_without_specular_s": timed(lambda: no_spec(data, params, lightmap)),
     }
-    rows.update(camera_threads(st, data, params, lightmap))
     if st.adaptive_supersampling and st.pixel_shadows:
         rows.update(pixel_counts(st, data, params, lightmap))
     return rows
 
 
-def camera_threads(st, data, params, lightmap, calls: int = 20) -> dict:
-    """Wall and CPU seconds and page faults per warm camera-only call (the
-    mean of `calls`), and the CPU seconds of its two busiest threads (Linux's
-    per-thread counters; nothing elsewhere): which threads do the work, how
-    much, and how much of it is mapping memory."""
-    from spectralgrad.passes import compose as renderer
-
-    def run():
-        return renderer.camera_jit(st, data, params, lightmap)
-
+def camera_threads(run, calls: int = 20) -> dict:
+    """Wall and CPU seconds and page faults per warm call of `run` (the
+    camera-only pass; the mean of `calls`), and the CPU seconds of its two
+    busiest threads (Linux's per-thread counters; nothing elsewhere): which
+    threads do the work, how much, and how much of it is mapping memory."""
     jax.block_until_ready(run())
     faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     before, cpu, wall = _thread_cpu(), time.process_time(), time.perf_counter()
@@ -280,12 +275,12 @@ def camera_ops(run, count: int, calls: int = 10) -> list[tuple[str, float]]:
 
 def _thread_cpu() -> dict:
     """{thread id: (name, user + system CPU seconds)} of this process ({} off Linux)."""
-    tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
     out = {}
     try:
         tasks = os.listdir("/proc/self/task")
     except OSError:
         return out
+    tick = os.sysconf("SC_CLK_TCK")
     for tid in tasks:
         try:
             with open(f"/proc/self/task/{tid}/stat") as f:

@@ -32,10 +32,10 @@ os.environ.setdefault("SPECTRALGRAD_XLA_CACHE_MAX", "unlimited")
 # configs are also rendered at the default level
 # (`test_devices.py::test_every_shipped_config_renders_the_one_device_image`).
 # An `XLA_FLAGS` that sets the level already is left as it is.
-if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (
-        os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
-    ).strip()
+from tests.subprocesses import XLA_LEVEL_FLAG  # noqa: E402
+
+if XLA_LEVEL_FLAG not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + f" --{XLA_LEVEL_FLAG}=0").strip()
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

@@ -93,10 +93,14 @@ def interrupt_at_checkpoint(proc, path, what: str = "the fit") -> str:
     return stderr
 
 
+# The XLA flag of its CPU backend's optimisation level (the suite's is 0).
+XLA_LEVEL_FLAG = "xla_backend_optimization_level"
+
+
 def default_xla_level(env: dict) -> dict:
     """`env` with XLA's default optimisation of its CPU code, not the suite's
     level 0 (`tests/conftest.py`): for what must be measured as a user's
     process runs, such as its peak memory (compiling at level 0 takes less)."""
     flags = env.get("XLA_FLAGS", "").split()
-    kept = " ".join(f for f in flags if "xla_backend_optimization_level" not in f)
+    kept = " ".join(f for f in flags if XLA_LEVEL_FLAG not in f)
     return {**env, "XLA_FLAGS": kept}
