@@ -13,8 +13,6 @@ import textwrap
 import numpy as np
 import pytest
 
-import spectralgrad as sg
-from experiments.render_all import scene_configs
 from tests.subprocesses import REPO, default_xla_level
 
 pytestmark = pytest.mark.slow
@@ -63,20 +61,27 @@ SHIPPED_SETS = [("render.width", 96), ("render.height", 72)]
 
 
 def test_every_shipped_config_renders_the_one_device_image(tmp_path):
-    """Compiled as a user's programs are (XLA's default optimisation level),
-    and its one-device images equal this process's, compiled at the suite's
-    level 0, to float rounding."""
-    images = tmp_path / "one.npz"
-    out = _child(
-        f"""
+    """At the suite's level 0, each shipped config's two-device image equals
+    its one-device image to float rounding. And compiled as a user's programs
+    are (XLA's default optimisation level, in a second child), the one-device
+    images equal the level 0 ones to float rounding too. Three compiles per
+    config, the least that both comparisons need: the compilation cache keys
+    a program by the process's device count as well, so a one-device process
+    would not load what the two-device child compiled."""
+    images = {level: tmp_path / f"{level}.npz" for level in ("level0", "default")}
+    body = """
         errors, images = {{}}, {{}}
         for path in scene_configs():
-            one, two = pair(str(path), {SHIPPED_SETS!r})
+            one, two = pair(str(path), {sets!r})
             images[path.name] = np.asarray(sg.render(one))
-            errors[path.name] = rel(images[path.name], sg.render(two))
-        np.savez({str(images)!r}, **images)
+            if {both}:
+                errors[path.name] = rel(images[path.name], sg.render(two))
+        np.savez({out!r}, **images)
         print(json.dumps(errors))
-        """,
+        """
+    out = _child(body.format(sets=SHIPPED_SETS, both=True, out=str(images["level0"])))
+    _child(
+        body.format(sets=SHIPPED_SETS, both=False, out=str(images["default"])),
         default_level=True,
     )
     # The room large enough for the camera's sparse loops is
@@ -88,15 +93,16 @@ def test_every_shipped_config_renders_the_one_device_image(tmp_path):
     # more than 1e-6 of its brightest pixel).
     for name, error in out.items():
         assert error <= 2e-6, (name, error)
-    default = np.load(images)
-    for path in scene_configs():
-        image = np.asarray(sg.render(sg.load_scene(path, SHIPPED_SETS)), np.float64)
-        want = default[path.name].astype(np.float64)
+    level0, default = (np.load(images[k]) for k in ("level0", "default"))
+    assert sorted(level0.files) == sorted(default.files) == sorted(out)
+    for name in out:
+        image = level0[name].astype(np.float64)
+        want = default[name].astype(np.float64)
         error = np.max(np.abs(image - want)) / np.max(np.abs(want))
         # float32 sums of thousands of splats, compiled to other instructions
         # (fused multiply-adds, vector widths): prism_luxcore.toml's differ by
         # 4e-4 of its brightest pixel; a miscompile would differ by far more.
-        assert error <= 1e-3, (path.name, error)
+        assert 0 < np.max(np.abs(want)) and error <= 1e-3, (name, error)
 
 
 def test_gradients_equal_the_one_device_gradients():
