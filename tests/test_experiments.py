@@ -260,19 +260,26 @@ def default_level(monkeypatch):
 
 
 @pytest.mark.usefixtures("default_level")
-def test_estimated_fit_memory_is_above_a_real_fit():
-    """`fit`'s memory check against the peak RSS of `spectralgrad fit` on the
-    fit config with the largest peak per estimated byte (the prism's beams,
-    Levenberg-Marquardt, two stages: `experiments/bench_memory.py --fit`).
-    The estimate must stay above the peak; the upper bound allows for the
-    peak's spread between hosts and runs, which is the compiler's: 3371 to
-    3454 MiB on a 2-core Xeon (2026-12-18), 2035 to 2613 MiB on a 2-core
-    EPYC (2026-12-25), against an estimate of 4164 on both."""
+@pytest.mark.parametrize(
+    "config, bound", [("configs/fit_dispersion.toml", 2.5), ("configs/fit_highlight.toml", 3.25)]
+)
+def test_estimated_fit_memory_is_above_a_real_fit(config, bound):
+    """`fit`'s memory check against the peak RSS of `spectralgrad fit`
+    (`experiments/bench_memory.py --fit`), for the fit config with the
+    largest peak per estimated byte (the prism's beams, Levenberg-Marquardt,
+    two stages) and for the smallest (one pinhole render of 32 x 32), whose
+    estimate rests on the lower floor of pinhole fits without beams. The
+    estimate must stay above the peak; the upper bounds allow for the peak's
+    spread between hosts and runs, which is the compiler's: `fit_dispersion`
+    3371 to 3454 MiB on a 2-core Xeon (2026-12-18), 2035 to 2613 MiB on a
+    2-core EPYC (2026-12-25), against an estimate of 4164 on both;
+    `fit_highlight` 994 and 760 MiB there against 2076 (with one floor for
+    every fit, 3632: 3.65 and 4.75 times the peak)."""
     from experiments import bench_memory
 
-    estimate, peak, code = bench_memory.measure_fit("configs/fit_dispersion.toml")
-    assert code == 0 and peak > 1000, (estimate, peak, code)
-    assert peak < estimate < 2.5 * peak, (estimate, peak)
+    estimate, peak, code = bench_memory.measure_fit(config)
+    assert code == 0 and peak > 500, (estimate, peak, code)
+    assert peak < estimate < bound * peak, (estimate, peak)
 
 
 @pytest.mark.usefixtures("default_level")

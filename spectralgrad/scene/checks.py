@@ -218,17 +218,26 @@ def estimated_peak_bytes(structure: Structure) -> int:
 # prism's beams through Levenberg-Marquardt's forward Jacobian, two stages)
 # at 3371 to 3454 MiB, and at 3276 MiB with a quarter of its texels
 # (`--set render.texel_density=10`); a fit of the room's lamp intensity at
-# 640 x 480 at 2183 MiB; the other fit configs at 981 to 1316 MiB.
-# `FIT_RUNTIME_BYTES` is that floor of compiling; the arrays count as in
-# `estimated_peak_bytes`, `GRADIENT_FACTOR` times. Each case there is
-# estimated above its peak, by 1.19x (a quarter of the texels) to 3.65x.
+# 640 x 480 at 2183 MiB; the other fit configs at 981 to 1316 MiB. The
+# floors of compiling: `FIT_RUNTIME_BYTES` where a target has beams or a
+# camera that sees glass (the general camera path), whose programs are the
+# large ones; `FIT_PINHOLE_RUNTIME_BYTES` where every target is a pinhole
+# render without beams. The arrays count as in `estimated_peak_bytes`,
+# `GRADIENT_FACTOR` times. Each case there is estimated above its peak, by
+# 1.15x (the room's lamp: 2518 MiB against 2183) to 2.1x; on a 2-core EPYC (2026-12-25),
+# whose peaks are lower, by 1.50x (the room's lamp) to 2.74x (fit_highlight).
 FIT_RUNTIME_BYTES = 7 << 29  # 3.5 GiB
+FIT_PINHOLE_RUNTIME_BYTES = 1 << 31  # 2 GiB
 GRADIENT_FACTOR = 3
 
 
 def estimated_fit_bytes(structures: Sequence[Structure]) -> int:
     """A rough upper estimate of the peak memory of a fit whose targets'
-    scenes have these structures: `FIT_RUNTIME_BYTES`, plus `GRADIENT_FACTOR`
-    times every target's arrays (`estimated_peak_bytes` less its runtime)."""
+    scenes have these structures: a floor of compiling (`FIT_RUNTIME_BYTES`,
+    or `FIT_PINHOLE_RUNTIME_BYTES` where every target is a pinhole render
+    without beams), plus `GRADIENT_FACTOR` times every target's arrays
+    (`estimated_peak_bytes` less its runtime)."""
     arrays = sum(estimated_peak_bytes(s) - RUNTIME_BYTES for s in structures)
-    return int(FIT_RUNTIME_BYTES + GRADIENT_FACTOR * arrays)
+    small = all(s.pinhole_camera and not s.optics.beam_rays for s in structures)
+    floor = FIT_PINHOLE_RUNTIME_BYTES if small else FIT_RUNTIME_BYTES
+    return int(floor + GRADIENT_FACTOR * arrays)
