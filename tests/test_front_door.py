@@ -152,8 +152,10 @@ def test_sigint_at_any_moment_exits_130_and_writes_nothing(scene_file, tmp_path)
             continue
         if proc.returncode == -signal.SIGINT:
             # Still importing the package: Python's own KeyboardInterrupt, which a
-            # shell reports as 130.
-            assert "KeyboardInterrupt" in err
+            # shell reports as 130. Or, on a loaded machine, still starting the
+            # interpreter before Python installs its SIGINT handler: the
+            # signal's default action ends the process, silently.
+            assert err == "" or "KeyboardInterrupt" in err, err
         elif "init_import_site" in err:
             # Still starting the interpreter (its `site` module, before any of
             # the package's code): Python ends a KeyboardInterrupt there as a
