@@ -193,7 +193,9 @@ def render_times(args) -> dict:
 
 def breakdown(st, data, params, lightmap, timed) -> dict:
     """Camera-only time split: primary nearest hits alone, and the pass with
-    every material's specular switched off (so texture lookup and filtering)."""
+    every material's specular switched off (so texture lookup and filtering);
+    with pixel shadows, the lightmap pass's near-edge flags alone
+    (`lightmap.near_edge`)."""
     import dataclasses
 
     import jax.numpy as jnp
@@ -229,6 +231,13 @@ def breakdown(st, data, params, lightmap, timed) -> dict:
         "warm_primary_nearest_hit_s": timed(lambda: nearest(data, params)),
         "warm_camera_without_specular_s": timed(lambda: no_spec(data, params, lightmap)),
     }
+    if st.pixel_shadows:
+        from spectralgrad.passes.lightmap import near_edge
+
+        edges = jax.jit(near_edge, static_argnums=2)
+        visibility = lightmap.visibility
+        jax.block_until_ready(edges(data, visibility, st.devices))
+        rows["warm_near_edge_s"] = timed(lambda: edges(data, visibility, st.devices))
     if st.adaptive_supersampling and st.pixel_shadows:
         rows.update(pixel_counts(st, data, params, lightmap))
     return rows

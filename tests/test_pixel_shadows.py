@@ -262,3 +262,56 @@ def test_gradients_match_central_differences():
         got = np.asarray(sg.get_by_path(grads, path))
         assert np.abs(fd).max() > 0, path
         np.testing.assert_allclose(got, fd, rtol=2e-6, atol=1e-9 * np.abs(fd).max(), err_msg=path)
+
+
+def _near_edge_reference(data, vis):
+    """`lightmap.near_edge` by its definition, grid by grid in numpy: a cell is
+    flagged where one of its four corners (clamped into the grid) has a
+    neighbour among its 3 x 3 in the grid with other visibility."""
+    base = np.asarray(
+        data["texel_base"] if "texel_base" in data else data["offset"][data["texel_tri"]]
+    )
+    tri = np.asarray(data["texel_tri"])
+    res_s, res_t = np.asarray(data["res_s"]), np.asarray(data["res_t"])
+    out = np.zeros(len(tri), bool)
+    for b in np.unique(base):
+        t = tri[b]
+        rs, rt = int(res_s[t]), int(res_t[t])
+        grid = vis[b : b + rs * rt].reshape(rt, rs, -1)
+        differs = np.zeros((rt, rs), bool)
+        for j in range(rt):
+            for i in range(rs):
+                block = grid[max(j - 1, 0) : j + 2, max(i - 1, 0) : i + 2]
+                differs[j, i] = bool((block != grid[j, i]).any())
+        cell = np.zeros((rt, rs), bool)
+        for j in range(rt):
+            for i in range(rs):
+                cell[j, i] = any(
+                    differs[min(j + dj, rt - 1), min(i + di, rs - 1)]
+                    for di in (0, 1)
+                    for dj in (0, 1)
+                )
+        out[b : b + rs * rt] = cell.ravel()
+    return out
+
+
+@pytest.mark.parametrize("two_sided", [False, True])
+def test_near_edge_flags_the_cells_a_shadow_edge_may_cross(two_sided):
+    """`lightmap.near_edge` against its definition in numpy, on a scene's own
+    visibility (a cube's shadow from two lights) and on random visibility,
+    for one-sided and two-sided floors (back-side texels on their own grids)."""
+    from spectralgrad.passes import lightmap
+
+    cfg = _config(**{"render.texel_density": 3.0, "objects.floor.two_sided": two_sided})
+    cfg["lights"]["second"] = {"position": [-2.0, 5.0, 1.0], "spectrum": "D65", "intensity": 30.0}
+    scene = sg.load_scene(cfg)
+    st, data, params = scene.structure, scene.data, scene.params
+    assert st.pixel_shadows and st.light_count == 2 and st.any_two_sided == two_sided
+    vis = np.asarray(compose.lightmap_jit(st, data, params).visibility)
+    assert 0 < vis.mean() < 1
+    rng = np.random.default_rng(1)
+    for v in (vis, (rng.random(vis.shape) < 0.8).astype(vis.dtype)):
+        got = np.asarray(jax.jit(lightmap.near_edge)(data, jnp.asarray(v)))
+        want = _near_edge_reference(data, v)
+        assert 0 < want.mean() < 1
+        np.testing.assert_array_equal(got.astype(bool), want)

@@ -251,47 +251,70 @@ def near_edge(data, visibility, devices: int = 1):
     """(X,) per bilinear cell, named by its first corner texel `(i, j)`: 1 where
     some light's visibility differs between two neighbouring texels of the
     4 x 4 block `i - 1 .. i + 2`, `j - 1 .. j + 2` of its triangle's grid (no
-    gradient), else 0 (each device its share of the texels).
+    gradient), else 0 (each device its share of the texels' gathers).
 
     What the camera pass's `render.pixel_shadows` rule reads, one tap at a
     ray's first texel corner: a shadow edge may cross the ray's cell, even as
     the corner of a shadow that covers none of the cell's own four texels (a
     shadow that stays between the texels of the block, narrower than a texel
     in both directions, can still be missed).
+
+    A texel's visibility differs from one of its 3 x 3 neighbours' exactly
+    when the neighbourhood's largest or smallest value is not its own, and
+    the neighbours inside the grid form a rectangle, so the test is a
+    separable filter: the lights' (binary) visibilities packed into bits, a
+    largest and a smallest value along each grid row (its neighbours in the
+    row are its neighbours in memory: shifts, no gather), then across rows
+    (two gathers, a row's stride apart). With a gather of every neighbour's
+    visibility row instead (eight), the room's lightmap pass took 34.2–47.7
+    ms against 16.6–31.4 ms, four runs each alternated, 2026-12-25, on 2
+    cores of an AMD EPYC (`experiments/bench_render.py configs/room.toml`,
+    `warm_lightmap_s`); the flags alone take 2.9 ms (`--breakdown`,
+    `warm_near_edge_s`). The flags are the same
+    (`tests/test_pixel_shadows.py`).
     """
     vis = jax.lax.stop_gradient(visibility)
     tri = data["texel_tri"]
     # A back-side texel's grid starts at its own base (two-sided surfaces).
     base = data["texel_base"] if "texel_base" in data else data["offset"][tri]
+    k = jnp.arange(tri.shape[0], dtype=jnp.int32)
+    rs, rt = data["res_s"][tri], data["res_t"][tri]
+    q = k - base
+    i, j = q % rs, q // rs
+    code = _packed_bits(vis > 0)  # (X, G): visibility is 0 or 1 (shadow rays)
 
-    def grid(k):
-        t = tri[k]
-        rs, rt = data["res_s"][t], data["res_t"][t]
-        q = k - base[k]
-        return rs, rt, q % rs, q // rs
+    def along_row(a, di):  # a[k + di] where it is in the same row, else a[k]
+        shifted = jnp.roll(a, -di, axis=0)
+        inside = (i + di >= 0) & (i + di < rs)
+        return jnp.where(inside.reshape((-1,) + (1,) * (a.ndim - 1)), shifted, a)
+
+    up = jnp.where(j > 0, k - rs, k)
+    down = jnp.where(j + 1 < rt, k + rs, k)
+    left, right = along_row(code, -1), along_row(code, 1)
+    row_max = jnp.maximum(code, jnp.maximum(left, right))
+    row_min = jnp.minimum(code, jnp.minimum(left, right))
+    rows = jnp.concatenate([row_max, row_min], axis=1)
+    g = code.shape[1]
 
     def differs(k):
-        rs, rt, i, j = grid(k)
-        mine = vis[k]
-        flag = jnp.zeros(k.shape, bool)
-        for dj in (-1, 0, 1):
-            for di in (-1, 0, 1):
-                if (di, dj) == (0, 0):
-                    continue
-                ok = (i + di >= 0) & (i + di < rs) & (j + dj >= 0) & (j + dj < rt)
-                other = vis[jnp.where(ok, k + dj * rs + di, k)]
-                flag = flag | (ok & jnp.any(other != mine, axis=-1))
-        return flag
+        near = jnp.stack([rows[k], rows[up[k]], rows[down[k]]])
+        top, low = jnp.max(near[..., :g], axis=0), jnp.min(near[..., g:], axis=0)
+        return jnp.any((top != code[k]) | (low != code[k]), axis=-1)
 
-    def over_corners(k):
-        # Over the cell's corners (i, j) .. (i + 1, j + 1), clamped into the grid.
-        rs, rt, i, j = grid(k)
-        cell = flag[k]
-        for di, dj in ((1, 0), (0, 1), (1, 1)):
-            at = k + jnp.minimum(j + dj, rt - 1) * rs - j * rs + jnp.minimum(i + di, rs - 1) - i
-            cell = cell | flag[at]
-        return cell
-
-    k = jnp.arange(tri.shape[0], dtype=jnp.int32)
     flag = split_map(differs, k, devices)
-    return split_map(over_corners, k, devices).astype(visibility.dtype)
+    # Over the cell's corners (i, j) .. (i + 1, j + 1), clamped into the grid.
+    pair = flag | along_row(flag, 1)
+    return split_map(lambda k: pair[k] | pair[down[k]], k, devices).astype(visibility.dtype)
+
+
+def _packed_bits(bits):
+    """(X, L) bool -> (X, G) int32, 30 lights per column: equal rows, equal codes."""
+    n = bits.shape[1]
+    groups = [bits[:, g : g + 30] for g in range(0, max(n, 1), 30)]
+    return jnp.stack(
+        [
+            jnp.sum(b.astype(jnp.int32) << jnp.arange(b.shape[1], dtype=jnp.int32), axis=1)
+            for b in groups
+        ],
+        axis=1,
+    )
