@@ -308,7 +308,9 @@ def near_edge(data, visibility, devices: int = 1):
 
 
 def _packed_bits(bits):
-    """(X, L) bool -> (X, G) int32, 30 lights per column: equal rows, equal codes."""
+    """(X, L) bool -> (X, G) int32, 30 lights per column: equal rows, equal codes.
+    (`jnp.packbits`, bytes of 8 lights, made the room's `near_edge` take 6.8
+    ms against 2.2-2.5: `bench_render --breakdown`, `warm_near_edge_s`.)"""
     n = bits.shape[1]
     groups = [bits[:, g : g + 30] for g in range(0, max(n, 1), 30)]
     return jnp.stack(

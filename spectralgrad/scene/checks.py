@@ -224,8 +224,9 @@ def estimated_peak_bytes(structure: Structure) -> int:
 # large ones; `FIT_PINHOLE_RUNTIME_BYTES` where every target is a pinhole
 # render without beams. The arrays count as in `estimated_peak_bytes`,
 # `GRADIENT_FACTOR` times. Each case there is estimated above its peak, by
-# 1.15x (the room's lamp: 2518 MiB against 2183) to 2.1x; on a 2-core EPYC (2026-12-25),
-# whose peaks are lower, by 1.50x (the room's lamp) to 2.74x (fit_highlight).
+# 1.15x (the room's lamp: 2518 MiB against 2183) to 2.1x; on a 2-core EPYC
+# (2026-12-25), whose peaks are lower, by 1.50x (the room's lamp) to 2.74x
+# (fit_highlight).
 FIT_RUNTIME_BYTES = 7 << 29  # 3.5 GiB
 FIT_PINHOLE_RUNTIME_BYTES = 1 << 31  # 2 GiB
 GRADIENT_FACTOR = 3
