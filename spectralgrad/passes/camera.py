@@ -32,7 +32,7 @@ from spectralgrad.optics import dielectric
 from spectralgrad.optics.lights import light_directions, light_directions_split
 from spectralgrad.passes.devices import chunk_for, split_map
 from spectralgrad.passes.film import Film
-from spectralgrad.passes.lightmap import Lightmap, shadow_ray_starts
+from spectralgrad.passes.lightmap import Lightmap, packed_bits, shadow_ray_starts
 from spectralgrad.passes.tiles import DEFAULT_TILING, Tiles, Tiling, z_order
 from spectralgrad.rays import raycast
 
@@ -554,9 +554,16 @@ def _shadow_crossings(f: _Frame, tiles: Tiles, hit, flag, block_rays: int):
 
     The rays go in blocks of `block_rays`, each under a `lax.cond` that skips
     it once the flagged rays are used up; with `structure.devices`, each
-    device runs every `devices`-th block (`devices.split_map`). Nothing here
-    has a derivative: which pixels are kept depends on geometry, the camera
-    and light positions only.
+    device runs every `devices`-th block (`devices.split_map`). A second loop
+    over the same blocks compares each flagged pixel's visibility (the
+    lights' bits, `lightmap.packed_bits`) with its 8 neighbours', read by
+    their rank among the flagged pixels (`_ranks`), so that nothing the size
+    of the image is scattered or shifted: with the visibilities scattered
+    into an (H, W, L) grid and compared there, this took 8.9–10.4 ms on the
+    room against 6.5–7.1 ms (`experiments/bench_render.py --breakdown`,
+    `warm_shadow_crossings_s`; `docs/pixel-shadows.md`). Nothing here has a
+    derivative: which pixels are kept depends on geometry, the camera and
+    light positions only.
     """
     st = f.structure
     n, devices, dtype = flag.shape[0], st.devices, f.world.tri.dtype
@@ -584,29 +591,44 @@ def _shadow_crossings(f: _Frame, tiles: Tiles, hit, flag, block_rays: int):
                 own = jnp.where(bl, 0.0, 1.0).astype(dtype)
                 for i, _ in corners:
                     differs = differs | (f.table[nc + li][i] != own)
-            return jnp.stack(blocked, -1), differs
+            return packed_bits(jnp.stack(blocked, -1).reshape(-1, n_lights)).reshape(
+                p.shape + (-1,)
+            ), differs
 
         def skip(p):
-            return jnp.zeros(p.shape + (n_lights,), bool), jnp.zeros(p.shape, bool)
+            groups = max(1, -(-n_lights // 30))
+            return jnp.zeros(p.shape + (groups,), jnp.int32), jnp.zeros(p.shape, bool)
 
         return jax.lax.cond(b * per < count, run, skip, p)
 
-    blocked, differs = split_map(lambda a: jax.lax.map(one, a), (block, where), devices)
-    at = where.reshape(-1)
-    blocked = jnp.zeros((n, n_lights), bool).at[at].set(blocked.reshape(-1, n_lights), mode="drop")
-    differs = jnp.zeros((n,), bool).at[at].set(differs.reshape(-1), mode="drop")
-    mine, traced = tiles.to_grid(blocked), tiles.to_grid(flag)  # (H, W, L), (H, W)
-    h, w = traced.shape
-    padded = jnp.pad(mine, ((1, 1), (1, 1), (0, 0)))
-    padded_traced = jnp.pad(traced, 1)
-    steps = jnp.zeros((h, w), bool)
-    for dy in (0, 1, 2):
-        for dx in (0, 1, 2):
-            if (dy, dx) != (1, 1):
-                other = padded[dy : dy + h, dx : dx + w]
-                there = padded_traced[dy : dy + h, dx : dx + w]
-                steps = steps | (there & jnp.any(other != mine, axis=-1))
-    return flag & (differs | tiles.from_grid(steps, False))
+    code, differs = split_map(lambda a: jax.lax.map(one, a), (block, where), devices)
+    code, differs = (_in_entry_order(a, devices) for a in (code, differs))
+    rank = _ranks(flag)  # tile-order ray -> its entry, -1 where not flagged
+
+    def steps(args):  # whether a traced neighbour's visibility differs
+        b, p = args
+
+        def run(p):
+            r = jnp.minimum(p, n - 1)  # padding entries: any ray, never read back
+            mine = code[jnp.maximum(rank[r], 0)]
+            col, row = tiles.col_row(r, clamp=False)
+            out = jnp.zeros(p.shape, bool)
+            for dy in (-1, 0, 1):
+                for dx in (-1, 0, 1):
+                    if (dy, dx) == (0, 0):
+                        continue
+                    c, w = col + dx, row + dy  # the neighbour's column and row
+                    there = (c >= 0) & (c < tiles.w) & (w >= 0) & (w < tiles.h)
+                    q = rank[tiles.ray_at(jnp.clip(c, 0, tiles.w - 1), jnp.clip(w, 0, tiles.h - 1))]
+                    other = code[jnp.maximum(q, 0)]
+                    out = out | (there & (q >= 0) & jnp.any(other != mine, axis=-1))
+            return out & (col < tiles.w) & (row < tiles.h)  # not for padding rays
+
+        return jax.lax.cond(b * per < count, run, lambda p: jnp.zeros(p.shape, bool), p)
+
+    stepped = split_map(lambda a: jax.lax.map(steps, a), (block, where), devices)
+    kept = differs | _in_entry_order(stepped, devices)
+    return flag & kept[jnp.maximum(rank, 0)]
 
 
 def _sub_pixel_positions(tiles: Tiles, order: _ZOrder, ss: int, dtype):
@@ -631,10 +653,30 @@ def _compact(flag, size: int):
     `lax.associative_scan` (5x faster there than `jnp.cumsum`) and one scatter.
     """
     n = flag.shape[0]
-    rank = jax.lax.associative_scan(jnp.add, flag.astype(jnp.int32)) - 1
-    slot = jnp.where(flag, rank, size)
+    slot = jnp.where(flag, _ranks(flag), size)
     out = jnp.full((size,), n, jnp.int32)
     return out.at[slot].set(jnp.arange(n, dtype=jnp.int32), mode="drop")
+
+
+def _ranks(flag):
+    """(n,) int32: each True entry's place among them (a prefix sum by
+    `lax.associative_scan`), -1 at the False ones."""
+    rank = jax.lax.associative_scan(jnp.add, flag.astype(jnp.int32)) - 1
+    return jnp.where(flag, rank, -1)
+
+
+def _block_turn(blocks: int, devices: int) -> np.ndarray:
+    """The order `_packed_blocks` runs `blocks` blocks in: block d, d + devices, ...
+    on device d (`devices` divides `blocks`)."""
+    return np.arange(blocks).reshape(-1, devices).T.reshape(-1)
+
+
+def _in_entry_order(a, devices: int):
+    """(B, per, ...) per block in `_packed_blocks`' order -> (B * per, ...)
+    entry by entry in `_compact`'s order: entry k is the k-th flagged one."""
+    if devices > 1:
+        a = a[np.argsort(_block_turn(a.shape[0], devices))]
+    return a.reshape((-1,) + a.shape[2:])
 
 
 def _packed_blocks(flag, per: int, devices: int):
@@ -651,7 +693,7 @@ def _packed_blocks(flag, per: int, devices: int):
     where = _compact(flag, blocks * per).reshape(blocks, per)
     block = jnp.arange(blocks, dtype=jnp.int32)
     if devices > 1:
-        turn = np.arange(blocks).reshape(-1, devices).T.reshape(-1)
+        turn = _block_turn(blocks, devices)
         block, where = block[turn], where[turn]
     return jnp.sum(flag), block, where
 

@@ -281,7 +281,7 @@ def near_edge(data, visibility, devices: int = 1):
     rs, rt = data["res_s"][tri], data["res_t"][tri]
     q = k - base
     i, j = q % rs, q // rs
-    code = _packed_bits(vis > 0)  # (X, G): visibility is 0 or 1 (shadow rays)
+    code = packed_bits(vis > 0)  # (X, G): visibility is 0 or 1 (shadow rays)
 
     def along_row(a, di):  # a[k + di] where it is in the same row, else a[k]
         shifted = jnp.roll(a, -di, axis=0)
@@ -307,7 +307,7 @@ def near_edge(data, visibility, devices: int = 1):
     return split_map(lambda k: pair[k] | pair[down[k]], k, devices).astype(visibility.dtype)
 
 
-def _packed_bits(bits):
+def packed_bits(bits):
     """(X, L) bool -> (X, G) int32, 30 lights per column: equal rows, equal codes.
     (`jnp.packbits`, bytes of 8 lights, made the room's `near_edge` take 6.8
     ms against 2.2-2.5: `bench_render --breakdown`, `warm_near_edge_s`.)"""
@@ -315,7 +315,11 @@ def _packed_bits(bits):
     groups = [bits[:, g : g + 30] for g in range(0, max(n, 1), 30)]
     return jnp.stack(
         [
-            jnp.sum(b.astype(jnp.int32) << jnp.arange(b.shape[1], dtype=jnp.int32), axis=1)
+            jnp.sum(
+                b.astype(jnp.int32) << jnp.arange(b.shape[1], dtype=jnp.int32),
+                axis=1,
+                dtype=jnp.int32,
+            )
             for b in groups
         ],
         axis=1,

@@ -78,12 +78,15 @@ class Tiles:
         self.count = self.nx * self.ny  # tiles
         self.n = self.count * self.per
 
-    def col_row(self, r):
+    def col_row(self, r, clamp: bool = True):
         """Grid column and row of ray `r` (tile order), clamped into the grid:
-        a padding ray repeats the nearest ray inside it."""
+        a padding ray repeats the nearest ray inside it (without `clamp`: where
+        the padded grid puts it)."""
         tile, i = r // self.per, r % self.per
         col = (tile % self.nx) * self.tw + i % self.tw
         row = (tile // self.nx) * self.th + i // self.tw
+        if not clamp:
+            return col, row
         return jnp.minimum(col, self.w - 1), jnp.minimum(row, self.h - 1)
 
     def padded_col_row(self, dtype):
