@@ -195,7 +195,9 @@ def breakdown(st, data, params, lightmap, timed) -> dict:
     """Camera-only time split: primary nearest hits alone, and the pass with
     every material's specular switched off (so texture lookup and filtering);
     with pixel shadows, the lightmap pass's near-edge flags alone
-    (`lightmap.near_edge`)."""
+    (`lightmap.near_edge`), and with adaptive supersampling too, the test of
+    which shadow-edge pixels it supersamples alone
+    (`camera._shadow_crossings`)."""
     import dataclasses
 
     import jax.numpy as jnp
@@ -232,15 +234,46 @@ def breakdown(st, data, params, lightmap, timed) -> dict:
         "warm_camera_without_specular_s": timed(lambda: no_spec(data, params, lightmap)),
     }
     if st.pixel_shadows:
+        from spectralgrad.passes.devices import on_devices
         from spectralgrad.passes.lightmap import near_edge
 
-        edges = jax.jit(near_edge, static_argnums=2)
+        # Inside the devices' split, as the lightmap pass runs it.
+        edges = jax.jit(on_devices(lambda d, v: near_edge(d, v, st.devices), st.devices))
         visibility = lightmap.visibility
-        jax.block_until_ready(edges(data, visibility, st.devices))
-        rows["warm_near_edge_s"] = timed(lambda: edges(data, visibility, st.devices))
+        jax.block_until_ready(edges(data, visibility))
+        rows["warm_near_edge_s"] = timed(lambda: edges(data, visibility))
     if st.adaptive_supersampling and st.pixel_shadows:
         rows.update(pixel_counts(st, data, params, lightmap))
+        rows["warm_shadow_crossings_s"] = shadow_crossings_time(st, data, params, lightmap, timed)
     return rows
+
+
+def shadow_crossings_time(st, data, params, lightmap, timed) -> float:
+    """Warm seconds of `camera._shadow_crossings` alone, on the first loop's
+    hits and shadow-edge flags (computed once, outside the timing)."""
+    from spectralgrad.passes import camera
+    from spectralgrad.passes import compose as renderer
+    from spectralgrad.passes.devices import on_devices
+    from spectralgrad.passes.tiles import DEFAULT_TILING as tiling
+
+    tiles = camera.Tiles(st.width, st.height, tiling.tile)
+
+    @jax.jit
+    @functools.partial(on_devices, count=st.devices)
+    def first(data, params, lightmap):
+        world, folded = renderer.prepare(st, data, params)
+        return camera._first_loop(st, data, params, world, lightmap, folded, tiling, 1, False)[2]
+
+    @jax.jit
+    @functools.partial(on_devices, count=st.devices)
+    def crossings(data, params, lightmap, hit, flag):
+        world, folded = renderer.prepare(st, data, params)
+        f = camera._frame(st, data, params, world, lightmap, folded)
+        return camera._shadow_crossings(f, tiles, hit, flag, tiling.sparse_block_rays)
+
+    hit, flag = first(data, params, lightmap)
+    jax.block_until_ready(crossings(data, params, lightmap, hit, flag))
+    return timed(lambda: crossings(data, params, lightmap, hit, flag))
 
 
 def camera_threads(run, calls: int = 20) -> dict:
