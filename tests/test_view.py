@@ -409,31 +409,42 @@ def test_view_bad_input_exits_2_with_one_line_before_serving(args, message, caps
     assert len(lines) == 1 and message in lines[0] and "viewer at" not in out
 
 
-def test_ctrl_c_exits_130_without_a_traceback(prism_viewer, monkeypatch, capsys):
+@pytest.mark.parametrize("dropped", [False, True])
+def test_ctrl_c_exits_130_without_a_traceback(prism_viewer, monkeypatch, capsys, dropped):
     """A SIGINT while serving stops the server: exit 130, one line, no traceback.
-    (In-process, on the prism the fixture compiled: the warm-up is then instant.)"""
+    Also when Python dropped the interrupt's exception (`dropped`: as when the
+    handler runs inside a garbage-collector callback), which the serving loop
+    finds in the interrupt record. (In-process, on the prism the fixture
+    compiled: the warm-up is then instant.)"""
     import signal
 
     from spectralgrad.cli import main as cli
-    from spectralgrad.viewer import server
 
     real_sleep = time.sleep
-    started = []
+    polls, caught = [], []
 
     def sleep(seconds):
-        if seconds >= 3600:  # the serving loop: Ctrl-C arrives
-            started.append(True)
-            signal.raise_signal(signal.SIGINT)
-        real_sleep(min(seconds, 1))
+        if seconds == cli.SERVE_POLL_S:  # the serving loop
+            polls.append(True)
+            assert len(polls) < 40, "the serving loop went on after the interrupt"
+            if len(polls) == 1 and dropped:
+                try:
+                    signal.raise_signal(signal.SIGINT)
+                except KeyboardInterrupt:
+                    caught.append(True)  # dropped, as an unraisable exception is
+            elif len(polls) == 1:
+                signal.raise_signal(signal.SIGINT)
+        real_sleep(min(seconds, 0.01))
 
-    monkeypatch.setattr(server.time, "sleep", sleep)
+    monkeypatch.setattr(cli.time, "sleep", sleep)
     args = ["view", "configs/prism.toml", "--port", "0"]
     for key, value in SMALL + [("beams.sun.rays", 32)]:
         args += ["--set", f"{key}={value}"]
     assert cli.main(args) == 130
     out, err = capsys.readouterr()
-    assert started and "viewer at http://127.0.0.1:" in out
+    assert polls and "viewer at http://127.0.0.1:" in out
     assert err.strip() == "spectralgrad: interrupted"
+    assert caught == ([True] if dropped else [])
 
 
 def test_bench_viewer_smoke(capsys):

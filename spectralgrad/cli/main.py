@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import time
 
 from spectralgrad.cli import distributed, interrupt
 from spectralgrad.errors import ConfigError
@@ -254,8 +255,30 @@ def _view(args) -> int:
     if not 0 <= args.port <= 65535:
         raise ConfigError("--port", "must be in 0..65535", args.port)
     scene = load_scene(args.config, _overrides(args))
-    view(scene, args.host, args.port, out_dir=args.out, log=lambda m: print(m, flush=True))
+
+    def log(message):
+        print(message, flush=True)
+
+    viewer = view(scene, args.host, args.port, out_dir=args.out, block=False, log=log)
+    try:
+        serve(viewer)
+    finally:
+        viewer.stop()
     return 0
+
+
+# How often the serving loop looks at the interrupt record (seconds).
+SERVE_POLL_S = 0.25
+
+
+def serve(viewer) -> None:
+    """Serve until Ctrl-C. The loop reads the interrupt record as well as
+    waiting for `KeyboardInterrupt`: an interrupt whose exception Python
+    dropped (raised in a garbage-collector callback, `cli.interrupt`) would
+    otherwise leave the viewer serving."""
+    while True:
+        interrupt.check()
+        time.sleep(SERVE_POLL_S)
 
 
 def main(argv=None) -> int:
