@@ -418,6 +418,7 @@ def test_ctrl_c_exits_130_without_a_traceback(prism_viewer, monkeypatch, capsys,
     compiled: the warm-up is then instant.)"""
     import signal
 
+    from spectralgrad.cli import interrupt
     from spectralgrad.cli import main as cli
 
     real_sleep = time.sleep
@@ -426,7 +427,11 @@ def test_ctrl_c_exits_130_without_a_traceback(prism_viewer, monkeypatch, capsys,
     def sleep(seconds):
         if seconds == cli.SERVE_POLL_S:  # the serving loop
             polls.append(True)
-            assert len(polls) < 40, "the serving loop went on after the interrupt"
+            assert len(polls) < 40, (
+                "the serving loop went on after the interrupt",
+                signal.getsignal(signal.SIGINT),
+                interrupt._state,
+            )
             if len(polls) == 1 and dropped:
                 try:
                     signal.raise_signal(signal.SIGINT)
@@ -440,7 +445,15 @@ def test_ctrl_c_exits_130_without_a_traceback(prism_viewer, monkeypatch, capsys,
     args = ["view", "configs/prism.toml", "--port", "0"]
     for key, value in SMALL + [("beams.sun.rays", 32)]:
         args += ["--set", f"{key}={value}"]
-    assert cli.main(args) == 130
+    # SIGINT at the disposition a terminal gives: a run started in the
+    # background by a shell without job control ignores it, and the command
+    # line then installs no handler (`cli.interrupt.install`).
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        code = cli.main(args)
+    finally:
+        signal.signal(signal.SIGINT, old)
+    assert code == 130
     out, err = capsys.readouterr()
     assert polls and "viewer at http://127.0.0.1:" in out
     assert err.strip() == "spectralgrad: interrupted"
