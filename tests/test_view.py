@@ -432,13 +432,13 @@ def test_ctrl_c_exits_130_without_a_traceback(prism_viewer, monkeypatch, capsys,
                 signal.getsignal(signal.SIGINT),
                 interrupt._state,
             )
-            if len(polls) == 1 and dropped:
+            if len(polls) == 1:
                 try:
                     signal.raise_signal(signal.SIGINT)
                 except KeyboardInterrupt:
+                    if not dropped:
+                        raise
                     caught.append(True)  # dropped, as an unraisable exception is
-            elif len(polls) == 1:
-                signal.raise_signal(signal.SIGINT)
         real_sleep(min(seconds, 0.01))
 
     monkeypatch.setattr(cli.time, "sleep", sleep)

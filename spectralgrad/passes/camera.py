@@ -32,7 +32,7 @@ from spectralgrad.optics import dielectric
 from spectralgrad.optics.lights import light_directions, light_directions_split
 from spectralgrad.passes.devices import chunk_for, split_map
 from spectralgrad.passes.film import Film
-from spectralgrad.passes.lightmap import Lightmap, packed_bits, shadow_ray_starts
+from spectralgrad.passes.lightmap import Lightmap, packed_bits, packed_columns, shadow_ray_starts
 from spectralgrad.passes.tiles import DEFAULT_TILING, Tiles, Tiling, z_order
 from spectralgrad.rays import raycast
 
@@ -591,13 +591,11 @@ def _shadow_crossings(f: _Frame, tiles: Tiles, hit, flag, block_rays: int):
                 own = jnp.where(bl, 0.0, 1.0).astype(dtype)
                 for i, _ in corners:
                     differs = differs | (f.table[nc + li][i] != own)
-            return packed_bits(jnp.stack(blocked, -1).reshape(-1, n_lights)).reshape(
-                p.shape + (-1,)
-            ), differs
+            return packed_bits(jnp.stack(blocked, -1)), differs
 
         def skip(p):
-            groups = max(1, -(-n_lights // 30))
-            return jnp.zeros(p.shape + (groups,), jnp.int32), jnp.zeros(p.shape, bool)
+            codes = jnp.zeros(p.shape + (packed_columns(n_lights),), jnp.int32)
+            return codes, jnp.zeros(p.shape, bool)
 
         return jax.lax.cond(b * per < count, run, skip, p)
 

@@ -307,12 +307,22 @@ def near_edge(data, visibility, devices: int = 1):
     return split_map(lambda k: pair[k] | pair[down[k]], k, devices).astype(visibility.dtype)
 
 
+# Lights per int32 column of `packed_bits`.
+BITS_PER_COLUMN = 30
+
+
+def packed_columns(lights: int) -> int:
+    """G, the columns `packed_bits` gives for `lights` lights (at least one)."""
+    return max(1, -(-lights // BITS_PER_COLUMN))
+
+
 def packed_bits(bits):
-    """(X, L) bool -> (X, G) int32, 30 lights per column: equal rows, equal codes.
-    (`jnp.packbits`, bytes of 8 lights, made the room's `near_edge` take 6.8
-    ms against 2.2-2.5: `bench_render --breakdown`, `warm_near_edge_s`.)"""
-    n = bits.shape[1]
-    groups = [bits[:, g : g + 30] for g in range(0, max(n, 1), 30)]
+    """(X, L) bool -> (X, G) int32, `BITS_PER_COLUMN` lights per column
+    (`packed_columns`): equal rows, equal codes. (`jnp.packbits`, bytes of 8
+    lights, made the room's `near_edge` take 6.8 ms against 2.2-2.5:
+    `bench_render --breakdown`, `warm_near_edge_s`.)"""
+    n, per = bits.shape[1], BITS_PER_COLUMN
+    groups = [bits[:, g : g + per] for g in range(0, packed_columns(n) * per, per)]
     return jnp.stack(
         [
             jnp.sum(
